@@ -1,0 +1,172 @@
+"""Learner configuration: one frozen dataclass, every SPEC 2 variant a named preset.
+
+The paper's hyper-parameters live here and nowhere else: `PAPER_HPARAMS[env_family]` holds the
+tables "Simulated Cartpole Algorithm Parameters" and "Mobile Robot Navigation Algorithm
+Parameters"; `VARIANTS` says what each named algorithm changes. `make_config(algo, env)` joins
+the two; the result is hashable (a static argument of `jax.jit`) and round-trips through JSON.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+from reil.algorithms.flags import check_r_int
+
+
+@dataclass(frozen=True)
+class ReILConfig:
+    """Everything the learner needs. Field names follow the paper's symbols."""
+
+    algo: str = "reil"
+    """Variant name (SPEC 2 table); informational once the switches below are resolved."""
+    # --- what the variant uses -------------------------------------------------------
+    critic: bool = True
+    """Train twin critics and put `alpha * Q` in the actor objective (False: pure BC)."""
+    bc: bool = True
+    """Behaviour-cloning term `(f_demo + beta (1 - f_demo)) ||pi(s) - a||^2` in the actor loss."""
+    reward: str = "reil"
+    """'reil': `(1-Omega_int) R_task + Omega_int r_int`; 'iarl': `1 - f_demo`."""
+    use_omega_int: bool = True
+    """Stop bootstrapping at the last agent step before a take-over (False for IARL)."""
+    sample_from: str = "all"
+    """'all' rows of the replay memory, or 'supervisor' rows only (HG-DAgger's data set)."""
+    pretrain_demo_steps: int = 0
+    """Whole-task supervisor demonstration steps collected before IIL begins (`-pretrained`)."""
+    pretrain_updates: int = 0
+    """BC updates on those demonstrations before IIL begins."""
+    # --- paper hyper-parameters ------------------------------------------------------
+    actor_lr: float = 1e-6
+    actor_weight_decay: float = 1e-4
+    critic_lr: float = 1e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    policy_delay: int = 2
+    """Actor and target networks move once every `policy_delay` critic updates (TD3's U/P)."""
+    alpha: float = 0.05
+    beta: float = 0.1
+    batch_size: int = 24
+    updates_per_step: int = 50
+    """U/S: learner updates after each environment step (online, CartPole)."""
+    epochs_per_episode: int = 0
+    """Updates between episodes, in passes over the memory (navigation); 0 = off."""
+    r_int: float = 1.0
+    r_task_min: float = 1.0
+    """`min(R_task)` of the environment, for the constraint `r_int < min(R_task)/(1-gamma)`."""
+    # --- networks and data -----------------------------------------------------------
+    hidden: tuple[int, ...] = (100, 100)
+    activation: str = "silu"
+    squash: str = "tanh"
+    """'tanh' squashes the actor output to the action bounds; 'clip' clips a linear output."""
+    exploration_noise: float = 0.2
+    """Gaussian noise std added to agent and supervisor actions alike (reference runs)."""
+    buffer_capacity: int = 60_000
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        validate(self)
+
+    def replace(self, **changes) -> "ReILConfig":
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReILConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+def validate(c: ReILConfig) -> None:
+    """Out-of-range hyper-parameters raise ValueError with the offending field named."""
+    _check(c.reward in ("reil", "iarl"), f"reward must be 'reil' or 'iarl', got {c.reward!r}")
+    _check(c.sample_from in ("all", "supervisor"), f"sample_from must be 'all' or 'supervisor', got {c.sample_from!r}")
+    _check(c.squash in ("tanh", "clip"), f"squash must be 'tanh' or 'clip', got {c.squash!r}")
+    _check(c.activation in ACTIVATIONS, f"activation must be one of {sorted(ACTIVATIONS)}, got {c.activation!r}")
+    _check(c.critic or c.bc, "a learner needs a critic, a BC term, or both")
+    for name in ("actor_lr", "critic_lr"):
+        v = getattr(c, name)
+        _check(0.0 < v < 1.0, f"{name} must be in (0, 1), got {v}")
+    _check(c.actor_weight_decay >= 0.0, f"actor_weight_decay must be >= 0, got {c.actor_weight_decay}")
+    _check(0.0 < c.gamma < 1.0, f"gamma must be in (0, 1), got {c.gamma}")
+    _check(0.0 < c.tau <= 1.0, f"tau must be in (0, 1], got {c.tau}")
+    _check(c.target_noise >= 0.0 and c.target_noise_clip >= 0.0, "target_noise and target_noise_clip must be >= 0")
+    _check(c.policy_delay >= 1, f"policy_delay must be >= 1, got {c.policy_delay}")
+    _check(c.alpha >= 0.0, f"alpha must be >= 0, got {c.alpha}")
+    _check(0.0 <= c.beta <= 1.0, f"beta must be in [0, 1], got {c.beta}")
+    _check(c.batch_size >= 1, f"batch_size must be >= 1, got {c.batch_size}")
+    _check(c.updates_per_step >= 0, f"updates_per_step must be >= 0, got {c.updates_per_step}")
+    _check(c.epochs_per_episode >= 0, f"epochs_per_episode must be >= 0, got {c.epochs_per_episode}")
+    _check(c.exploration_noise >= 0.0, f"exploration_noise must be >= 0, got {c.exploration_noise}")
+    _check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"hidden sizes must be >= 1, got {c.hidden}")
+    _check(c.buffer_capacity >= c.batch_size, f"buffer_capacity must be >= batch_size, got {c.buffer_capacity}")
+    _check(c.pretrain_demo_steps >= 0 and c.pretrain_updates >= 0, "pretrain sizes must be >= 0")
+    if c.critic and c.reward == "reil":
+        check_r_int(c.r_int, c.r_task_min, c.gamma)
+
+
+ACTIVATIONS = ("silu", "relu", "tanh", "elu")
+
+# The paper's two hyper-parameter tables. `r_int`/`r_task_min` come from the environments'
+# reward definitions (SPEC 3: R_task = r_int = 1; SPEC 4: R_task >= 1, r_int = 0).
+PAPER_HPARAMS: dict[str, dict] = {
+    "cartpole": dict(
+        batch_size=24, updates_per_step=50, actor_lr=1e-6, actor_weight_decay=1e-4, critic_lr=1e-4,
+        gamma=0.99, tau=0.005, target_noise=0.2, policy_delay=2, alpha=0.05, beta=0.1,
+        r_int=1.0, r_task_min=1.0, exploration_noise=0.2, hidden=(100, 100),
+    ),
+    "nav": dict(
+        batch_size=32, updates_per_step=0, epochs_per_episode=10, actor_lr=2e-4, actor_weight_decay=1e-3,
+        critic_lr=5e-4, gamma=0.95, tau=0.005, target_noise=0.2, policy_delay=2, alpha=0.2, beta=0.1,
+        r_int=0.0, r_task_min=1.0, exploration_noise=0.0,
+    ),
+}
+
+# What each SPEC 2 variant changes relative to full ReIL.
+_PRETRAIN = dict(pretrain_demo_steps=3000, pretrain_updates=2000)
+VARIANTS: dict[str, dict] = {
+    "reil": {},
+    "reil-only-rl": dict(bc=False),
+    "reil-only-bc": dict(critic=False),
+    "reil-pretrained": dict(_PRETRAIN),
+    "hg-dagger": dict(critic=False, beta=0.0, sample_from="supervisor"),
+    "hg-dagger-pretrained": dict(critic=False, beta=0.0, sample_from="supervisor", **_PRETRAIN),
+    "iarl": dict(reward="iarl", use_omega_int=False, beta=0.0),
+}
+ALGORITHMS = tuple(VARIANTS)
+ENV_FAMILIES = tuple(PAPER_HPARAMS)
+
+
+def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILConfig:
+    """The paper's configuration of `algo` on `env_family`, with optional field overrides."""
+    if algo not in VARIANTS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
+    if env_family not in PAPER_HPARAMS:
+        raise ValueError(f"unknown environment family {env_family!r}; choose from {', '.join(ENV_FAMILIES)}")
+    fields = {f.name for f in dataclasses.fields(ReILConfig)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+    return ReILConfig(algo=algo, **{**PAPER_HPARAMS[env_family], **VARIANTS[algo], **overrides})
+
+
+__all__ = ["ReILConfig", "make_config", "ALGORITHMS", "ENV_FAMILIES", "PAPER_HPARAMS", "VARIANTS"]

@@ -1,0 +1,190 @@
+"""The ReIL learner: TD3 with intervention-aware targets plus weighted behaviour cloning.
+
+Pure functions over an explicit `LearnerState` (purejaxrl style): `init`, `update_critic`,
+`update_actor`, and `train`, which `lax.scan`s U/S updates over minibatches drawn from the
+replay memory inside one compiled call. Every SPEC 2 variant is this learner with other
+switches in its `ReILConfig`; the flags, rewards and targets come from `reil.algorithms.flags`.
+
+Paper objective (maximised), Eq. 7:
+    J(theta) = sum alpha Q_phi(s, pi(s)) - (f_demo + beta (1 - f_demo)) ||pi(s) - a||^2
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from reil.algorithms import flags as F
+from reil.algorithms.config import ReILConfig
+from reil.data.buffer import Batch, ReplayBuffer, buffer_sample
+from reil.models.mlp import Actor, Critic
+
+
+class LearnerState(NamedTuple):
+    actor: dict
+    critic: dict  # two critics stacked on a leading axis of size 2
+    actor_target: dict
+    critic_target: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    step: jax.Array  # critic updates so far (actor updates when there is no critic)
+
+
+def actor_optimizer(c: ReILConfig) -> optax.GradientTransformation:
+    # PyTorch Adam(weight_decay=...) adds the L2 gradient before the moments (coupled decay),
+    # which is what the paper's "Decay" column was run with; AdamW would be a different method.
+    return optax.chain(optax.add_decayed_weights(c.actor_weight_decay), optax.adam(c.actor_lr))
+
+
+def critic_optimizer(c: ReILConfig) -> optax.GradientTransformation:
+    return optax.adam(c.critic_lr)
+
+
+@dataclass(frozen=True)
+class Learner:
+    """Static description of a learner (hashable: it is the `self` of jitted methods)."""
+
+    config: ReILConfig
+    obs_dim: int
+    act_dim: int
+    low: tuple[float, ...] = (-1.0,)
+    high: tuple[float, ...] = (1.0,)
+
+    @property
+    def actor_net(self) -> Actor:
+        c = self.config
+        return Actor(self.act_dim, c.hidden, c.activation, c.squash, self.low, self.high)
+
+    @property
+    def critic_net(self) -> Critic:
+        return Critic(self.config.hidden, self.config.activation)
+
+    # ---------------------------------------------------------------- initialisation
+    def init(self, key: jax.Array) -> LearnerState:
+        ka, kc1, kc2 = jax.random.split(key, 3)
+        obs = jnp.zeros((1, self.obs_dim), jnp.float32)
+        act = jnp.zeros((1, self.act_dim), jnp.float32)
+        actor = self.actor_net.init(ka, obs)
+        critic = jax.tree.map(lambda a, b: jnp.stack([a, b]),
+                              self.critic_net.init(kc1, obs, act), self.critic_net.init(kc2, obs, act))
+        return LearnerState(
+            actor=actor, critic=critic, actor_target=actor, critic_target=critic,
+            actor_opt=actor_optimizer(self.config).init(actor),
+            critic_opt=critic_optimizer(self.config).init(critic),
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    # ---------------------------------------------------------------- networks
+    def pi(self, actor_params, obs):
+        return self.actor_net.apply(actor_params, obs)
+
+    def q(self, critic_params, obs, action):
+        """Both critics: shape (2, batch)."""
+        return jax.vmap(self.critic_net.apply, in_axes=(0, None, None))(critic_params, obs, action)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def act(self, actor_params, obs):
+        """The deterministic policy, jitted, for the interaction loop."""
+        return self.pi(actor_params, obs)
+
+    # ---------------------------------------------------------------- losses
+    def critic_loss(self, critic_params, state: LearnerState, batch: Batch, key):
+        c = self.config
+        half_range = (jnp.asarray(self.high) - jnp.asarray(self.low)) / 2.0
+        noise = jnp.clip(c.target_noise * jax.random.normal(key, batch.action.shape),
+                         -c.target_noise_clip, c.target_noise_clip) * half_range
+        next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise,
+                               jnp.asarray(self.low), jnp.asarray(self.high))
+        next_q = jnp.min(self.q(state.critic_target, batch.next_obs, next_action), axis=0)
+        flags = F.compute_flags(batch.f_demo, batch.f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
+        rew = F.reward(batch.r_task, batch.f_demo, flags, kind=c.reward, r_int=c.r_int)
+        y = jax.lax.stop_gradient(F.critic_target(rew, flags, c.gamma, next_q))
+        q = self.q(critic_params, batch.obs, batch.action)
+        loss = jnp.sum(jnp.mean((q - y[None]) ** 2, axis=1))
+        return loss, {"losses/critic": loss, "values/q": jnp.mean(q), "values/target": jnp.mean(y)}
+
+    def actor_loss(self, actor_params, critic_params, batch: Batch, use_q: bool):
+        """`-J(theta)` per minibatch row, averaged: `-alpha Q1(s, pi(s)) + w ||pi(s) - a||^2`."""
+        c = self.config
+        pi = self.pi(actor_params, batch.obs)
+        q_term = c.alpha * self.q(critic_params, batch.obs, pi)[0] if use_q else jnp.zeros(pi.shape[0])
+        w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros(pi.shape[0])
+        bc_err = jnp.sum((pi - batch.action) ** 2, axis=-1)
+        loss = jnp.mean(-q_term + w * bc_err)
+        return loss, {"losses/actor": loss, "losses/bc": jnp.mean(w * bc_err)}
+
+    # ---------------------------------------------------------------- updates
+    def update_critic(self, state: LearnerState, batch: Batch, key):
+        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, key)
+        updates, opt = critic_optimizer(self.config).update(grads, state.critic_opt, state.critic)
+        critic = optax.apply_updates(state.critic, updates)
+        return state._replace(critic=critic, critic_opt=opt, step=state.step + 1), m
+
+    def update_actor(self, state: LearnerState, batch: Batch, use_q: bool = True):
+        """Actor step plus Polyak averaging of every target network."""
+        c = self.config
+        grads, m = jax.grad(self.actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
+        updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+        polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
+        state = state._replace(
+            actor=actor, actor_opt=opt,
+            actor_target=jax.tree.map(polyak, state.actor_target, actor),
+            critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
+        )
+        if not c.critic:
+            state = state._replace(step=state.step + 1)
+        return state, m
+
+    def train_block(self, state: LearnerState, buffer: ReplayBuffer, key):
+        """One TD3 block: `policy_delay` critic updates, then one delayed actor update.
+
+        Without a critic (BC-only variants) a block is a single actor update.
+        """
+        c = self.config
+        supervisor_only = c.sample_from == "supervisor"
+        metrics = {}
+        if c.critic:
+            for _ in range(c.policy_delay):
+                key, kb, kn = jax.random.split(key, 3)
+                state, metrics = self.update_critic(state, buffer_sample(buffer, kb, c.batch_size, supervisor_only), kn)
+        key, kb = jax.random.split(key)
+        state, am = self.update_actor(state, buffer_sample(buffer, kb, c.batch_size, supervisor_only))
+        return state, {**metrics, **am}
+
+    @functools.partial(jax.jit, static_argnums=(0, 4))
+    def train(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
+        """`n_updates` learner updates (critic updates when there is a critic) in one call.
+
+        Returns the new state and the metrics of the last block.
+        """
+        per_block = self.config.policy_delay if self.config.critic else 1
+        n_blocks = max(n_updates // per_block, 0)
+        if n_blocks == 0:
+            return state, self.zero_metrics()
+
+        def body(st, k):
+            return self.train_block(st, buffer, k)
+
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_blocks))
+        return state, jax.tree.map(lambda x: x[-1], metrics)
+
+    @functools.partial(jax.jit, static_argnums=(0, 4))
+    def pretrain_bc(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
+        """BC pre-training on whole-task supervisor demonstrations (the `-pretrained` variants)."""
+        c = self.config
+
+        def body(st, k):
+            batch = buffer_sample(buffer, k, c.batch_size, supervisor_only=True)
+            return self.update_actor(st, batch, use_q=False)
+
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_updates))
+        return state, jax.tree.map(lambda x: x[-1], metrics)
+
+    def zero_metrics(self) -> dict:
+        names = ["losses/actor", "losses/bc"] + (["losses/critic", "values/q", "values/target"] if self.config.critic else [])
+        return {n: jnp.zeros(()) for n in names}

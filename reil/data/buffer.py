@@ -1,0 +1,90 @@
+"""Replay memory `D_mem` as a pytree of fixed-size device arrays.
+
+Fixed shapes let insertion and sampling live inside `jit`/`lax.scan`/`vmap` (the 50 updates
+per environment step are one compiled call). Rows are raw facts of the interaction - who
+acted (`f_demo`, `f_demo_next`), the task reward, `terminated` - never derived flags or
+rewards: those are computed from the rows by `reil.algorithms.flags` at update time.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Batch(NamedTuple):
+    obs: jax.Array
+    action: jax.Array
+    r_task: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    f_demo: jax.Array
+    f_demo_next: jax.Array
+
+
+class ReplayBuffer(NamedTuple):
+    data: Batch  # each field has leading dimension `capacity`
+    size: jax.Array  # rows filled, <= capacity
+    ptr: jax.Array  # next row to write (ring)
+    demo_idx: jax.Array  # ring of row indices whose f_demo == 1 (HG-DAgger samples these)
+    demo_size: jax.Array
+    demo_ptr: jax.Array
+
+
+def buffer_init(capacity: int, obs_dim: int, act_dim: int) -> ReplayBuffer:
+    f = jnp.float32
+    data = Batch(
+        obs=jnp.zeros((capacity, obs_dim), f), action=jnp.zeros((capacity, act_dim), f),
+        r_task=jnp.zeros((capacity,), f), next_obs=jnp.zeros((capacity, obs_dim), f),
+        terminated=jnp.zeros((capacity,), f), f_demo=jnp.zeros((capacity,), f),
+        f_demo_next=jnp.zeros((capacity,), f),
+    )
+    z = jnp.zeros((), jnp.int32)
+    return ReplayBuffer(data, z, z, jnp.zeros((capacity,), jnp.int32), z, z)
+
+
+def capacity(buf: ReplayBuffer) -> int:
+    return buf.data.r_task.shape[0]
+
+
+def buffer_add(buf: ReplayBuffer, row: Batch) -> ReplayBuffer:
+    """Append one transition (fields without the leading dimension)."""
+    cap = capacity(buf)
+    data = jax.tree.map(lambda a, x: a.at[buf.ptr].set(jnp.asarray(x, a.dtype)), buf.data, row)
+    is_demo = jnp.asarray(row.f_demo, jnp.float32) > 0.5
+    demo_idx = jnp.where(is_demo, buf.demo_idx.at[buf.demo_ptr].set(buf.ptr), buf.demo_idx)
+    demo_ptr = jnp.where(is_demo, (buf.demo_ptr + 1) % cap, buf.demo_ptr)
+    demo_size = jnp.where(is_demo, jnp.minimum(buf.demo_size + 1, cap), buf.demo_size)
+    return ReplayBuffer(data, jnp.minimum(buf.size + 1, cap), (buf.ptr + 1) % cap, demo_idx, demo_size, demo_ptr)
+
+
+def buffer_sample(buf: ReplayBuffer, key: jax.Array, batch_size: int, supervisor_only: bool = False) -> Batch:
+    """Uniform minibatch over all rows, or over supervisor rows only.
+
+    A supervisor-row index can go stale once the ring overwrites its row; the learner weights
+    BC by the sampled row's own `f_demo`, so a stale agent row then counts zero.
+    """
+    if supervisor_only:
+        j = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.demo_size, 1))
+        idx = buf.demo_idx[j]
+    else:
+        idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
+    return jax.tree.map(lambda a: a[idx], buf.data)
+
+
+def buffer_to_numpy(buf: ReplayBuffer) -> dict:
+    return {k: np.asarray(v) for k, v in _flatten(buf).items()}
+
+
+def buffer_from_numpy(d: dict) -> ReplayBuffer:
+    data = Batch(**{k: jnp.asarray(d["data." + k]) for k in Batch._fields})
+    rest = {k: jnp.asarray(d[k]) for k in ("size", "ptr", "demo_idx", "demo_size", "demo_ptr")}
+    return ReplayBuffer(data=data, **rest)
+
+
+def _flatten(buf: ReplayBuffer) -> dict:
+    out = {"data." + k: v for k, v in buf.data._asdict().items()}
+    out.update({k: getattr(buf, k) for k in ("size", "ptr", "demo_idx", "demo_size", "demo_ptr")})
+    return out
