@@ -92,17 +92,21 @@ class Learner:
         return self.pi(actor_params, obs)
 
     # ---------------------------------------------------------------- losses
-    def critic_loss(self, critic_params, state: LearnerState, batch: Batch, key):
+    def critic_targets(self, state: LearnerState, batch: Batch, key):
+        """`y_t` of SPEC 2 for every row, with TD3's clipped target-policy smoothing."""
         c = self.config
-        half_range = (jnp.asarray(self.high) - jnp.asarray(self.low)) / 2.0
+        low, high = jnp.asarray(self.low), jnp.asarray(self.high)
         noise = jnp.clip(c.target_noise * jax.random.normal(key, batch.action.shape),
-                         -c.target_noise_clip, c.target_noise_clip) * half_range
-        next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise,
-                               jnp.asarray(self.low), jnp.asarray(self.high))
+                         -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
+        next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise, low, high)
         next_q = jnp.min(self.q(state.critic_target, batch.next_obs, next_action), axis=0)
         flags = F.compute_flags(batch.f_demo, batch.f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
         rew = F.reward(batch.r_task, batch.f_demo, flags, kind=c.reward, r_int=c.r_int)
-        y = jax.lax.stop_gradient(F.critic_target(rew, flags, c.gamma, next_q))
+        return jax.lax.stop_gradient(F.critic_target(rew, flags, c.gamma, next_q))
+
+    def critic_loss(self, critic_params, state: LearnerState, batch: Batch, key):
+        """Both critics regress on the same target: `sum_i mean (Q_i(s, a) - y)^2`."""
+        y = self.critic_targets(state, batch, key)
         q = self.q(critic_params, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - y[None]) ** 2, axis=1))
         return loss, {"losses/critic": loss, "values/q": jnp.mean(q), "values/target": jnp.mean(y)}
@@ -115,7 +119,7 @@ class Learner:
         w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros(pi.shape[0])
         bc_err = jnp.sum((pi - batch.action) ** 2, axis=-1)
         loss = jnp.mean(-q_term + w * bc_err)
-        return loss, {"losses/actor": loss, "losses/bc": jnp.mean(w * bc_err)}
+        return loss, {"losses/actor": loss, "losses/bc": jnp.mean(w * bc_err), "actor_updated": jnp.ones(())}
 
     # ---------------------------------------------------------------- updates
     def update_critic(self, state: LearnerState, batch: Batch, key):
@@ -140,38 +144,43 @@ class Learner:
             state = state._replace(step=state.step + 1)
         return state, m
 
-    def train_block(self, state: LearnerState, buffer: ReplayBuffer, key):
-        """One TD3 block: `policy_delay` critic updates, then one delayed actor update.
+    def update(self, state: LearnerState, buffer: ReplayBuffer, key):
+        """One learner update: a critic step, and the actor + targets every `policy_delay`-th.
 
-        Without a critic (BC-only variants) a block is a single actor update.
+        Without a critic (BC-only variants) every update is an actor step.
         """
         c = self.config
         supervisor_only = c.sample_from == "supervisor"
-        metrics = {}
-        if c.critic:
-            for _ in range(c.policy_delay):
-                key, kb, kn = jax.random.split(key, 3)
-                state, metrics = self.update_critic(state, buffer_sample(buffer, kb, c.batch_size, supervisor_only), kn)
-        key, kb = jax.random.split(key)
-        state, am = self.update_actor(state, buffer_sample(buffer, kb, c.batch_size, supervisor_only))
-        return state, {**metrics, **am}
+        kc, kn, ka = jax.random.split(key, 3)
+        if not c.critic:
+            return self.update_actor(state, buffer_sample(buffer, ka, c.batch_size, supervisor_only))
+        state, cm = self.update_critic(state, buffer_sample(buffer, kc, c.batch_size, supervisor_only), kn)
+        state, am = jax.lax.cond(
+            state.step % c.policy_delay == 0,
+            lambda st: self.update_actor(st, buffer_sample(buffer, ka, c.batch_size, supervisor_only)),
+            lambda st: (st, self._actor_metrics_placeholder()),
+            state,
+        )
+        return state, {**cm, **am}
+
+    def _actor_metrics_placeholder(self) -> dict:
+        # zeros, not NaN: a NaN here would look like a diverged loss to the NaN guard
+        return {"losses/actor": jnp.zeros(()), "losses/bc": jnp.zeros(()), "actor_updated": jnp.zeros(())}
 
     @functools.partial(jax.jit, static_argnums=(0, 4))
     def train(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
-        """`n_updates` learner updates (critic updates when there is a critic) in one call.
+        """`n_updates` learner updates in one compiled call (`lax.scan`).
 
-        Returns the new state and the metrics of the last block.
+        Returns the new state and the metrics of the last update that moved the actor.
         """
-        per_block = self.config.policy_delay if self.config.critic else 1
-        n_blocks = max(n_updates // per_block, 0)
-        if n_blocks == 0:
+        if n_updates <= 0:
             return state, self.zero_metrics()
 
         def body(st, k):
-            return self.train_block(st, buffer, k)
+            return self.update(st, buffer, k)
 
-        state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_blocks))
-        return state, jax.tree.map(lambda x: x[-1], metrics)
+        state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_updates))
+        return state, _last_update(metrics)
 
     @functools.partial(jax.jit, static_argnums=(0, 4))
     def pretrain_bc(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
@@ -183,8 +192,16 @@ class Learner:
             return self.update_actor(st, batch, use_q=False)
 
         state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_updates))
-        return state, jax.tree.map(lambda x: x[-1], metrics)
+        return state, _last_update(metrics)
 
     def zero_metrics(self) -> dict:
         names = ["losses/actor", "losses/bc"] + (["losses/critic", "values/q", "values/target"] if self.config.critic else [])
         return {n: jnp.zeros(()) for n in names}
+
+
+def _last_update(metrics: dict) -> dict:
+    """The metrics of the last update of a scan; actor metrics from the last update that moved
+    the actor (critic-only updates carry placeholders)."""
+    moved = metrics.pop("actor_updated") > 0.5
+    idx = jnp.where(jnp.any(moved), jnp.max(jnp.where(moved, jnp.arange(moved.shape[0]), -1)), moved.shape[0] - 1)
+    return {k: (v[idx] if k in ("losses/actor", "losses/bc") else v[-1]) for k, v in metrics.items()}

@@ -41,8 +41,8 @@ def buffer_init(capacity: int, obs_dim: int, act_dim: int) -> ReplayBuffer:
         terminated=jnp.zeros((capacity,), f), f_demo=jnp.zeros((capacity,), f),
         f_demo_next=jnp.zeros((capacity,), f),
     )
-    z = jnp.zeros((), jnp.int32)
-    return ReplayBuffer(data, z, z, jnp.zeros((capacity,), jnp.int32), z, z)
+    z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays: the memory is donated
+    return ReplayBuffer(data, z(), z(), jnp.zeros((capacity,), jnp.int32), z(), z())
 
 
 def capacity(buf: ReplayBuffer) -> int:

@@ -1,0 +1,126 @@
+"""Learner and online-loop throughput against the PyTorch eager reference, measured side by side.
+
+`learner_updates_per_s`: the paper's CartPole learner (hidden 100, batch 24), 50 updates per
+compiled call, as `reil train` runs it. `loop_env_steps_per_s`: the whole online loop
+(environment, expert supervisor, acting policy, storing, 50 updates per step), single seed.
+The reference is `shared/reference/torch_td3_reference.py`, run in a subprocess in the same
+invocation, so the ratio compares the two on the same machine at the same moment.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--updates", type=int, default=5000, help="learner updates to time")
+    p.add_argument("--loop-steps", type=int, default=1000, help="online-loop environment steps to time")
+    p.add_argument("--reference", default=None, help="path of torch_td3_reference.py (default: ../shared/reference/)")
+    p.add_argument("--no-reference", action="store_true", help="skip the PyTorch reference")
+
+
+def find_reference(explicit: str | None) -> Path | None:
+    candidates = [explicit] if explicit else []
+    here = Path(__file__).resolve()
+    candidates += [str(p / "shared" / "reference" / "torch_td3_reference.py") for p in here.parents]
+    candidates += [str(Path.cwd().parent / "shared" / "reference" / "torch_td3_reference.py")]
+    for c in candidates:
+        if c and Path(c).exists():
+            return Path(c)
+    return None
+
+
+def bench_learner(updates: int, hidden: int = 100, batch: int = 24) -> dict:
+    from reil.algorithms.config import make_config
+    from reil.algorithms.reil import Learner
+    from reil.data.buffer import Batch, ReplayBuffer, buffer_init
+
+    config = make_config("reil", "cartpole", hidden=(hidden, hidden), batch_size=batch)
+    learner = Learner(config, 4, 1)
+    state = learner.init(jax.random.PRNGKey(0))
+    n = 10_000
+    rng = np.random.default_rng(0)
+    buf = buffer_init(n, 4, 1)
+    data = Batch(obs=rng.standard_normal((n, 4)), action=rng.uniform(-1, 1, (n, 1)), r_task=np.ones(n),
+                 next_obs=rng.standard_normal((n, 4)), terminated=(rng.random(n) < 0.02) * 1.0,
+                 f_demo=(rng.random(n) < 0.2) * 1.0, f_demo_next=(rng.random(n) < 0.2) * 1.0)
+    buf = ReplayBuffer(jax.tree.map(lambda x: jax.numpy.asarray(x, jax.numpy.float32), data),
+                       *(jax.numpy.asarray(v, jax.numpy.int32) for v in (n, 0)), buf.demo_idx,
+                       jax.numpy.asarray(0, jax.numpy.int32), jax.numpy.asarray(0, jax.numpy.int32))
+    per_call = config.updates_per_step
+    calls = max(updates // per_call, 1)
+    state, _ = learner.train(state, buf, jax.random.PRNGKey(1), per_call)
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    for i in range(calls):
+        state, _ = learner.train(state, buf, jax.random.PRNGKey(i), per_call)
+    jax.block_until_ready(state)
+    dt = time.perf_counter() - t0
+    return {"learner_updates_per_s": calls * per_call / dt, "learner_us_per_update": dt / (calls * per_call) * 1e6}
+
+
+def bench_loop(steps: int) -> dict:
+    import gymnasium as gym
+
+    from reil.algorithms.config import make_config
+    from reil.interaction.loop import run_episode
+    from reil.interaction.online import OnlineLearner
+    from reil.interaction.train import make_learner
+    from reil.supervisors.cartpole import DGoodSupervisor
+
+    env = gym.make("reil/ContinuousCartPole-v0")
+    config = make_config("reil", "cartpole")
+    online = OnlineLearner(make_learner(config, env), 0)
+    sup = DGoodSupervisor()
+    rng = np.random.default_rng(0)
+    # warm-up: compile every path (acting, storing, updating)
+    run_episode(env, online.policy, sup, seed=0, noise=rng, noise_std=0.2, max_steps=100, on_step=online.observe)
+    jax.block_until_ready(online.state)
+    done, t0, ep = 0, time.perf_counter(), 1
+    while done < steps:
+        e = run_episode(env, online.policy, sup, seed=ep, noise=rng, noise_std=0.2, max_steps=steps - done,
+                        on_step=online.observe)
+        done += len(e)
+        ep += 1
+    jax.block_until_ready(online.state)
+    dt = time.perf_counter() - t0
+    return {"loop_env_steps_per_s": done / dt, "loop_updates_per_env_step": config.updates_per_step,
+            "loop_realtime_factor": done / dt * 0.02}
+
+
+def bench_reference(path: Path, updates: int) -> dict:
+    cmd = [sys.executable, str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=True).stdout
+        return json.loads(out.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
+        return {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+
+
+def run(args) -> dict:
+    if args.updates < 1 or args.loop_steps < 1:
+        from reil.cli.main import UserError
+
+        raise UserError("--updates and --loop-steps must be >= 1")
+    out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                                              "jax": jax.__version__, "device": str(jax.devices()[0])}}
+    out.update(bench_learner(args.updates))
+    out.update(bench_loop(args.loop_steps))
+    ref = None if args.no_reference else find_reference(args.reference)
+    if ref is None:
+        out["reference"] = "not available" if not args.no_reference else "skipped"
+    else:
+        r = bench_reference(ref, min(args.updates, 3000))
+        out["reference"] = r
+        if "updates_per_s" in r:
+            out["reference_updates_per_s"] = r["updates_per_s"]
+            out["learner_speedup_vs_reference"] = out["learner_updates_per_s"] / r["updates_per_s"]
+    return out

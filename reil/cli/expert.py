@@ -1,0 +1,53 @@
+"""`reil expert train cartpole`: train the simulated supervisor's TD3 expert (and `reil expert check`)."""
+from __future__ import annotations
+
+import json
+
+from reil.cli.common import user_errors
+from reil.cli.main import UserError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("expert", help="the simulated supervisor's expert policy")
+    esub = p.add_subparsers(dest="expert_cmd", metavar="ACTION")
+    esub.required = True
+    t = esub.add_parser("train", help="train the expert with plain TD3 (no interventions)")
+    t.add_argument("task", choices=["cartpole"])
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-steps", type=int, default=60_000)
+    t.add_argument("--out", default=None, help="checkpoint path (default: the packaged expert)")
+    t.set_defaults(handler=_train)
+    c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps")
+    c.add_argument("task", choices=["cartpole"])
+    c.add_argument("--trials", type=int, default=100)
+    c.add_argument("--path", default=None)
+    c.set_defaults(handler=_check)
+
+
+def _train(args) -> int:
+    from reil.supervisors.cartpole import expert_path
+    from reil.supervisors.train_expert import train_cartpole_expert
+
+    if args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    out = args.out or expert_path()
+    with user_errors():
+        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps)
+    print(json.dumps({"checkpoint": str(out), **r}))
+    return 0 if r.get("balanced_of_100", 0) >= 95 else 1
+
+
+def _check(args) -> int:
+    from reil.models.policy import load_policy
+    from reil.supervisors.cartpole import expert_path
+    from reil.supervisors.train_expert import balance_successes
+
+    if args.trials < 1:
+        raise UserError(f"--trials must be >= 1, got {args.trials}")
+    with user_errors():
+        params, meta, _ = load_policy(args.path or expert_path())
+    from reil.models.policy import actor_from_meta
+
+    ok = balance_successes(actor_from_meta(meta).apply, params, args.trials)
+    print(json.dumps({"trials": args.trials, "balanced_3000_steps": ok}))
+    return 0

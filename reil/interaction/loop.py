@@ -1,0 +1,131 @@
+"""The interaction loop: the agent drives, the supervisor watches and takes over.
+
+One implementation for simulated experts, people at a keyboard or gamepad, and real robots
+(anything that implements `reil.supervisors.base.Supervisor` and a Gymnasium-like env). Every
+step is recorded with the fields of SPEC 1, and handed to `on_step` as soon as it is final -
+that is where an online learner stores it and runs its updates.
+
+A step becomes final once the controller of the *next* step is known (`f_demo_next`, from
+which the flags are computed): the supervisor's decision for `s_{t+1}` is asked right after
+`env.step`, exactly once, and reused as `f_demo` of step `t+1`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional, Protocol
+
+import numpy as np
+
+from reil.supervisors.base import Supervisor
+
+
+class Agent(Protocol):
+    """The acting policy (what the loop, the teleop window and a robot call)."""
+
+    def reset(self) -> None: ...
+
+    def act(self, obs) -> np.ndarray: ...
+
+
+@dataclass
+class Step:
+    obs: Any
+    action: np.ndarray  # executed (after the swap and the exploration noise)
+    agent_action: np.ndarray  # what the agent proposed, on every step
+    label: Optional[np.ndarray]  # the supervisor's desired action (None where unknown)
+    f_demo: int
+    f_demo_next: int
+    r_task: float
+    terminated: bool
+    truncated: bool
+    next_obs: Any
+    f_s: bool
+    info: dict = field(default_factory=dict)
+
+
+@dataclass
+class Episode:
+    steps: list[Step]
+    wall_time_s: float
+    cut: bool = False  # stopped by the caller's step budget, not by the environment
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    @property
+    def f_demo(self) -> np.ndarray:
+        return np.array([s.f_demo for s in self.steps], np.int8)
+
+    @property
+    def supervised_steps(self) -> int:
+        return int(self.f_demo.sum())
+
+    @property
+    def agent_segments(self) -> list[int]:
+        from reil.metrics.episode import agent_segment_lengths
+
+        return agent_segment_lengths(self.f_demo)
+
+
+def _as_action(a, low, high) -> np.ndarray:
+    return np.clip(np.asarray(a, np.float32).reshape(np.shape(low)), low, high).astype(np.float32)
+
+
+def run_episode(
+    env,
+    agent: Agent,
+    supervisor: Supervisor,
+    *,
+    seed: int | None = None,
+    noise: Optional[np.random.Generator] = None,
+    noise_std: float = 0.0,
+    max_steps: int | None = None,
+    on_step: Callable[[Step], None] | None = None,
+    keep_info: bool = False,
+) -> Episode:
+    """Run one episode; returns its record.
+
+    Exploration noise `noise_std * N(0, 1)`, scaled to half the action range, is added to the
+    executed action whoever produced it (the reference runs did so for agent and supervisor).
+    """
+    low = np.asarray(env.action_space.low, np.float32)
+    high = np.asarray(env.action_space.high, np.float32)
+    half_range = (high - low) / 2.0
+    t0 = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    agent.reset()
+    supervisor.reset(obs, info)
+    f_demo = int(supervisor.wants_control(obs, info))
+    steps: list[Step] = []
+    cut = False
+    while max_steps is None or len(steps) < max_steps:
+        agent_action = _as_action(agent.act(obs), low, high)
+        if f_demo:
+            label = _as_action(supervisor.act(obs, info), low, high)
+            action = label
+        else:
+            raw_label = supervisor.label(obs, info)
+            label = None if raw_label is None else _as_action(raw_label, low, high)
+            action = agent_action
+        if noise is not None and noise_std > 0.0:
+            action = np.clip(action + noise_std * half_range * noise.standard_normal(action.shape), low, high).astype(np.float32)
+        next_obs, r_task, terminated, truncated, next_info = env.step(action)
+        done = bool(terminated or truncated)
+        last = done or (max_steps is not None and len(steps) + 1 >= max_steps)
+        # no take-over can follow the last step of an episode (or of the caller's budget)
+        f_demo_next = f_demo if last else int(supervisor.wants_control(next_obs, next_info))
+        step = Step(
+            obs=obs, action=action, agent_action=agent_action, label=label, f_demo=f_demo,
+            f_demo_next=f_demo_next, r_task=float(r_task), terminated=bool(terminated), truncated=bool(truncated),
+            next_obs=next_obs, f_s=bool(supervisor.task_done(next_obs, next_info)),
+            info=dict(next_info) if keep_info else {},
+        )
+        steps.append(step)
+        if on_step is not None:
+            on_step(step)
+        if last:
+            cut = not done
+            break
+        obs, info, f_demo = next_obs, next_info, f_demo_next
+    return Episode(steps=steps, wall_time_s=time.perf_counter() - t0, cut=cut)

@@ -1,0 +1,95 @@
+"""Online learning inside the interaction loop: store each final step, run U/S updates.
+
+`OnlineLearner` owns the explicit learner state and the replay memory and exposes the acting
+policy the loop calls; the store-and-update of one step is one compiled call (`add_and_train`),
+with the replay memory donated so it is updated in place rather than copied every step.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reil.algorithms.reil import Learner, LearnerState
+from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
+from reil.interaction.loop import Step
+from reil.interaction.seeding import learner_key, train_key
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5), donate_argnums=(2,))
+def add_and_train(learner: Learner, state: LearnerState, buffer: ReplayBuffer, row: Batch, key, n_updates: int):
+    """Append one transition, then `n_updates` updates once the memory holds a minibatch.
+
+    Returns `(state, buffer, metrics, finite)`; `finite` is False if any loss was NaN/inf.
+    """
+    buffer = buffer_add(buffer, row)
+    ready = buffer.size >= learner.config.batch_size
+
+    def train(st):
+        return learner.train(st, buffer, key, n_updates)
+
+    def skip(st):
+        return st, learner.zero_metrics()
+
+    state, metrics = jax.lax.cond(ready, train, skip, state)
+    finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in metrics.values()]))
+    return state, buffer, metrics, finite
+
+
+def step_to_row(step: Step) -> Batch:
+    f = np.float32
+    return Batch(
+        obs=np.asarray(step.obs, f).reshape(-1), action=np.asarray(step.action, f).reshape(-1),
+        r_task=f(step.r_task), next_obs=np.asarray(step.next_obs, f).reshape(-1),
+        terminated=f(step.terminated), f_demo=f(step.f_demo), f_demo_next=f(step.f_demo_next),
+    )
+
+
+class LearnerPolicy:
+    """The acting policy backed by the learner's current actor parameters."""
+
+    def __init__(self, owner: "OnlineLearner"):
+        self.owner = owner
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return np.asarray(self.owner.learner.act(self.owner.state.actor, jnp.asarray(obs, jnp.float32)))
+
+
+class OnlineLearner:
+    def __init__(self, learner: Learner, seed: int, state: LearnerState | None = None,
+                 buffer: ReplayBuffer | None = None, env_steps: int = 0):
+        self.learner = learner
+        self.seed = seed
+        c = learner.config
+        self.state = state if state is not None else learner.init(learner_key(seed))
+        self.buffer = buffer if buffer is not None else buffer_init(c.buffer_capacity, learner.obs_dim, learner.act_dim)
+        self.env_steps = env_steps
+        self.metrics: dict = {}
+        self._finite = True
+        self.policy = LearnerPolicy(self)
+
+    def observe(self, step: Step, n_updates: int | None = None) -> None:
+        """Store a final step and run the online updates that follow it (U/S by default)."""
+        n = self.learner.config.updates_per_step if n_updates is None else n_updates
+        self.state, self.buffer, self.metrics, finite = add_and_train(
+            self.learner, self.state, self.buffer, step_to_row(step), train_key(self.seed, self.env_steps), n)
+        self._finite = self._finite & finite  # stays on device: no sync per step
+        self.env_steps += 1
+
+    def pretrain(self, n_updates: int) -> dict:
+        key = jax.random.fold_in(learner_key(self.seed), -1 & 0x7FFFFFFF)
+        self.state, m = self.learner.pretrain_bc(self.state, self.buffer, key, n_updates)
+        self._finite = self._finite & jnp.all(jnp.stack([jnp.isfinite(v) for v in m.values()]))
+        return m
+
+    def all_finite(self) -> bool:
+        """True while no loss so far was NaN or infinite (one device sync)."""
+        return bool(self._finite)
+
+    def scalar_metrics(self) -> dict:
+        return {k: float(v) for k, v in self.metrics.items()}

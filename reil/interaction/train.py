@@ -1,0 +1,224 @@
+"""Online IIL runs: `reil train TASK --algo ALGO --seed N` and `reil train --resume RUN_DIR`.
+
+A run is a loop over episodes of `reil.interaction.loop.run_episode` with an `OnlineLearner`
+storing every step and running U/S updates; after each episode one metrics row, TensorBoard
+scalars and an atomic checkpoint. All randomness derives from `(seed, episode, step)`
+(`reil.interaction.seeding`), so resuming from the checkpoint continues exactly.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import reil  # noqa: F401  (registers environments)
+from reil.algorithms.config import ReILConfig, make_config
+from reil.algorithms.reil import Learner
+from reil.data.buffer import ReplayBuffer
+from reil.data.rundir import RunDir
+from reil.interaction.loop import run_episode
+from reil.interaction.online import OnlineLearner
+from reil.interaction.seeding import episode_seed, noise_rng
+from reil.metrics.episode import cartpole_success
+from reil.supervisors.base import Supervisor
+from reil.tasks import Task, get_task
+
+PRETRAIN_EPISODE_OFFSET = 1_000_000  # seeds of demonstration episodes never meet IIL episodes'
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+class AlwaysInControl(Supervisor):
+    """The supervisor demonstrating the whole task (BC pre-training data)."""
+
+    def __init__(self, inner: Supervisor):
+        self.inner = inner
+
+    def reset(self, obs, info=None):
+        self.inner.reset(obs, info)
+
+    def wants_control(self, obs, info=None):
+        return True
+
+    def act(self, obs, info=None):
+        return self.inner.act(obs, info)
+
+    def label(self, obs, info=None):
+        return self.inner.label(obs, info)
+
+    def task_done(self, obs, info=None):
+        return self.inner.task_done(obs, info)
+
+
+def default_run_dir(task: str, algo: str, seed: int, root: str | Path = "runs") -> Path:
+    return Path(root) / f"{task}-{algo}-s{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = None,
+            overrides: dict | None = None, budget: int | None = None) -> RunDir:
+    """Validate everything, then create the run directory (nothing is written on bad input)."""
+    task = get_task(task_name)
+    config = make_config(algo, task.family, **(overrides or {}))
+    budget = task.budget if budget is None else int(budget)
+    if budget < 1:
+        raise ValueError(f"budget must be >= 1 environment step, got {budget}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
+    return RunDir.create(path, {"task": task_name, "algo": algo, "seed": int(seed), "budget": budget,
+                                "config": config.to_dict(), "reil_version": reil.__version__})
+
+
+def make_learner(config: ReILConfig, env) -> Learner:
+    space = env.action_space
+    return Learner(config, int(np.prod(env.observation_space.shape)), int(np.prod(space.shape)),
+                   tuple(float(x) for x in np.ravel(space.low)), tuple(float(x) for x in np.ravel(space.high)))
+
+
+def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None = None,
+          supervisor: Supervisor | None = None) -> dict:
+    """Run (or continue) the run in `rd` until success, the budget, or `stop_after_episodes`.
+
+    Returns the summary dict (also written to `summary.json` when the run is over).
+    """
+    run = rd.run
+    task: Task = get_task(run["task"])
+    config = ReILConfig.from_dict(run["config"])
+    seed, budget = int(run["seed"]), int(run["budget"])
+    env = gym.make(task.env_id)
+    supervisor = supervisor if supervisor is not None else task.make_supervisor()
+    learner = make_learner(config, env)
+    online = OnlineLearner(learner, seed)
+
+    counters = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0,
+                "success": False, "pretrain_steps": 0}
+    if rd.checkpoint_path.exists():
+        (state, buffer), counters = rd.load_checkpoint((online.state, online.buffer))
+        online = OnlineLearner(learner, seed, state=_to_device(state), buffer=ReplayBuffer(*_to_device(buffer)),
+                               env_steps=counters["env_steps"])
+        rd.truncate_metrics(counters["episodes"])
+    t_start = time.perf_counter() - counters["wall_time_s"]
+
+    if counters["env_steps"] == 0 and config.pretrain_demo_steps > 0:
+        _pretrain(env, online, supervisor, config, seed, counters)
+        counters["wall_time_s"] = time.perf_counter() - t_start
+        rd.save_checkpoint((online.state, online.buffer), counters)
+
+    bar = _Progress(budget, enabled=progress, initial=counters["env_steps"])
+    tb_started = False
+    try:
+        while not _finished(counters, task, budget):
+            if stop_after_episodes is not None and counters["episodes"] >= stop_after_episodes:
+                break
+            ep_index = counters["episodes"]
+            ep = run_episode(env, online.policy, supervisor, seed=episode_seed(seed, ep_index),
+                             noise=noise_rng(seed, ep_index), noise_std=config.exploration_noise,
+                             max_steps=budget - counters["env_steps"],
+                             on_step=lambda s: (online.observe(s), bar.advance(s.f_demo)))
+            if not online.all_finite():
+                raise TrainingDiverged(
+                    f"a loss became NaN/inf during episode {ep_index}; training stopped, the last good "
+                    f"checkpoint (after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}")
+            counters["episodes"] += 1
+            counters["env_steps"] += len(ep)
+            counters["supervised_steps"] += ep.supervised_steps
+            counters["wall_time_s"] = time.perf_counter() - t_start
+            if task.success_len is not None and cartpole_success(ep.f_demo, task.success_len):
+                counters["success"] = True
+            row = {"episode": ep_index, "length": len(ep), "supervised_steps": ep.supervised_steps,
+                   "agent_segments": ep.agent_segments, "env_steps_total": counters["env_steps"],
+                   "supervised_steps_total": counters["supervised_steps"], "wall_time_s": counters["wall_time_s"],
+                   "terminated": bool(ep.steps[-1].terminated) if ep.steps else False, "cut_by_budget": ep.cut,
+                   **{k: v for k, v in online.scalar_metrics().items()}}
+            rd.append_metrics(row)
+            if not tb_started:
+                rd.tensorboard(purge_step=counters["env_steps"] - len(ep))
+                tb_started = True
+            rd.log_scalars({"charts/episode_length": len(ep), "charts/supervised_steps": ep.supervised_steps,
+                            "charts/intervention_rate": ep.supervised_steps / max(len(ep), 1),
+                            "charts/supervised_steps_total": counters["supervised_steps"],
+                            **online.scalar_metrics()}, counters["env_steps"])
+            rd.save_checkpoint((online.state, online.buffer), counters)
+            bar.episode_done(counters)
+    finally:
+        bar.close()
+        rd.close()
+        env.close()
+    summary = {"task": run["task"], "algo": run["algo"], "seed": seed, "success": counters["success"],
+               "supervised_steps": counters["supervised_steps"], "env_steps": counters["env_steps"],
+               "episodes": counters["episodes"], "wall_time_s": round(counters["wall_time_s"], 3),
+               "finished": _finished(counters, task, budget)}
+    if summary["finished"]:
+        rd.write_summary(summary)
+    return summary
+
+
+def _finished(counters: dict, task: Task, budget: int) -> bool:
+    if counters["success"] or counters["env_steps"] >= budget:
+        return True
+    return task.max_episodes is not None and counters["episodes"] >= task.max_episodes
+
+
+def _pretrain(env, online: OnlineLearner, supervisor: Supervisor, config: ReILConfig, seed: int, counters: dict):
+    """Whole-task supervisor demonstrations into the memory, then BC on them alone."""
+    demo = AlwaysInControl(supervisor)
+    k = 0
+    while counters["pretrain_steps"] < config.pretrain_demo_steps:
+        ep = run_episode(env, online.policy, demo, seed=episode_seed(seed, PRETRAIN_EPISODE_OFFSET + k),
+                         noise=noise_rng(seed, PRETRAIN_EPISODE_OFFSET + k), noise_std=config.exploration_noise,
+                         max_steps=config.pretrain_demo_steps - counters["pretrain_steps"],
+                         on_step=lambda s: online.observe(s, n_updates=0))
+        counters["pretrain_steps"] += len(ep)
+        k += 1
+    # demonstration steps are supervisor effort and environment steps: they count in both
+    counters["supervised_steps"] += counters["pretrain_steps"]
+    counters["env_steps"] += counters["pretrain_steps"]
+    online.env_steps = counters["env_steps"]
+    if config.pretrain_updates:
+        online.pretrain(config.pretrain_updates)
+
+
+def _to_device(tree):
+    import jax
+
+    return jax.tree.map(lambda x: jax.numpy.asarray(x), tree)
+
+
+class _Progress:
+    """A rich progress bar over the environment-step budget (quiet when disabled)."""
+
+    def __init__(self, total: int, enabled: bool, initial: int = 0):
+        self.enabled = enabled
+        self._pending = 0
+        self._sup = 0
+        if not enabled:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                          TextColumn("env steps"), TimeElapsedColumn(), transient=False)
+        self.p.start()
+        self.task = self.p.add_task("episode 0", total=total, completed=initial)
+
+    def advance(self, f_demo: int) -> None:
+        if not self.enabled:
+            return
+        self._pending += 1
+        if self._pending >= 100:
+            self.p.advance(self.task, self._pending)
+            self._pending = 0
+
+    def episode_done(self, c: dict) -> None:
+        if not self.enabled:
+            return
+        self.p.advance(self.task, self._pending)
+        self._pending = 0
+        self.p.update(self.task, description=f"episode {c['episodes']} | supervised {c['supervised_steps']}")
+
+    def close(self) -> None:
+        if self.enabled:
+            self.p.stop()

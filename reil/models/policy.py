@@ -1,0 +1,42 @@
+"""Saving and loading a stand-alone acting policy (an `Actor`'s parameters plus its shape),
+e.g. the shipped CartPole expert. The file is msgpack (Flax serialisation) with a JSON sidecar."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import flax.serialization
+import jax
+
+from reil.models.mlp import Actor
+
+
+def actor_from_meta(meta: dict) -> Actor:
+    return Actor(act_dim=meta["act_dim"], hidden=tuple(meta["hidden"]), activation=meta["activation"],
+                 squash=meta["squash"], low=tuple(meta["low"]), high=tuple(meta["high"]))
+
+
+def save_policy(path: str | Path, actor_params, meta: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(flax.serialization.msgpack_serialize(jax.device_get(actor_params)))
+    tmp.replace(path)
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+
+
+def load_policy(path: str | Path):
+    """Returns (params, meta, jitted act function `act(params, obs)`)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"policy checkpoint not found: {path}")
+    meta_path = path.with_suffix(".json")
+    if not meta_path.exists():
+        raise FileNotFoundError(f"policy metadata not found: {meta_path}")
+    try:
+        meta = json.loads(meta_path.read_text())
+        params = flax.serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt file
+        raise ValueError(f"corrupt policy checkpoint {path}: {e}") from None
+    actor = actor_from_meta(meta)
+    return params, meta, jax.jit(actor.apply)

@@ -1,0 +1,98 @@
+"""`reil expert train cartpole`: the simulated supervisor's expert, plain TD3 without interventions.
+
+The expert is the same MLP actor, trained by the same learner with the `reil-only-rl` switches
+(no BC term, nobody ever takes over, so `f_demo = 0` everywhere and the flags reduce to TD3's
+terminal flag) and standard TD3 settings rather than the paper's IIL ones. Training stops once
+the deterministic policy balances the full 3000 steps from reset in `target` of 100 trials.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import reil  # noqa: F401
+from reil.algorithms.config import make_config
+from reil.envs.cartpole import MAX_EPISODE_STEPS, cartpole_failed, cartpole_step
+from reil.interaction.loop import run_episode
+from reil.interaction.online import OnlineLearner
+from reil.interaction.seeding import episode_seed, noise_rng
+from reil.models.policy import save_policy
+from reil.supervisors.base import Supervisor
+
+EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
+                  updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
+
+
+class NoSupervisor(Supervisor):
+    """Nobody watches: the agent drives every step (expert training, evaluation)."""
+
+    def wants_control(self, obs, info=None):
+        return False
+
+
+def reset_states(n: int, seed: int) -> np.ndarray:
+    """`n` reset states of `reil/ContinuousCartPole-v0`, trial i seeded by `episode_seed(seed, i)`."""
+    env = gym.make("reil/ContinuousCartPole-v0")
+    return np.stack([env.reset(seed=episode_seed(seed, i))[0] for i in range(n)])
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS):
+    """Steps each trial stays up under the deterministic policy (vectorised over trials)."""
+
+    def step(carry, _):
+        s, alive, n = carry
+        s2 = cartpole_step(s, act_fn(params, s))
+        alive = alive & ~cartpole_failed(s2)
+        return (s2, alive, n + alive), None
+
+    n0 = jnp.zeros(states.shape[0], jnp.int32)
+    (_, _, n), _ = jax.lax.scan(step, (states, jnp.ones(states.shape[0], bool), n0), None, length=horizon)
+    return n
+
+
+def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345) -> int:
+    lengths = balance_lengths(act_fn, params, jnp.asarray(reset_states(n_trials, seed)))
+    return int(jnp.sum(lengths >= MAX_EPISODE_STEPS))
+
+
+def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 60_000, target: int = 99,
+                          eval_every: int = 2_000, log=print) -> dict:
+    from reil.interaction.train import make_learner
+
+    env = gym.make("reil/ContinuousCartPole-v0")
+    config = make_config("reil-only-rl", "cartpole", **EXPERT_TD3)
+    learner = make_learner(config, env)
+    online = OnlineLearner(learner, seed)
+    sup = NoSupervisor()
+    t0, steps, ep, next_eval, best = time.perf_counter(), 0, 0, eval_every, -1
+    act_fn = learner.actor_net.apply
+    result = {}
+    while steps < max_steps:
+        e = run_episode(env, online.policy, sup, seed=episode_seed(seed, ep), noise=noise_rng(seed, ep),
+                        noise_std=config.exploration_noise, max_steps=max_steps - steps, on_step=online.observe)
+        steps += len(e)
+        ep += 1
+        if steps >= next_eval:
+            next_eval = steps + eval_every
+            ok = balance_successes(act_fn, online.state.actor)
+            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100")
+            if ok > best:
+                best = ok
+                result = {"env_steps": steps, "episodes": ep, "balanced_of_100": ok, "seed": seed}
+                save_policy(out, online.state.actor, {
+                    "act_dim": learner.act_dim, "hidden": list(config.hidden), "activation": config.activation,
+                    "squash": config.squash, "low": list(learner.low), "high": list(learner.high),
+                    "trained_with": {"command": f"reil expert train cartpole --seed {seed}", **result,
+                                     "td3": {k: v for k, v in EXPERT_TD3.items()}},
+                })
+            if ok >= target:
+                break
+    result["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    return result

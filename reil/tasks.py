@@ -1,0 +1,35 @@
+"""Named tasks: which environment, which supervisor, which hyper-parameter table, when a run
+ends. `reil train TASK`, `reil eval`, `reil record` and the benchmarks look tasks up here."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str
+    env_id: str
+    family: str  # key of reil.algorithms.config.PAPER_HPARAMS
+    make_supervisor: Callable[[], object]
+    budget: int  # environment steps before a run counts as failed
+    success_len: int | None = None  # CartPole: consecutive agent steps that end a run
+    max_episodes: int | None = None  # navigation: episodes per online run
+
+
+def _cartpole_supervisor():
+    from reil.supervisors.cartpole import DGoodSupervisor
+
+    return DGoodSupervisor()
+
+
+TASKS: dict[str, Task] = {
+    "cartpole": Task("cartpole", "reil/ContinuousCartPole-v0", "cartpole", _cartpole_supervisor,
+                     budget=50_000, success_len=3000),
+}
+
+
+def get_task(name: str) -> Task:
+    if name not in TASKS:
+        raise ValueError(f"unknown environment {name!r}; choose from {', '.join(TASKS)}")
+    return TASKS[name]

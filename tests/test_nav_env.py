@@ -1,0 +1,251 @@
+"""The simulated navigation robot: environments, low-level controller, simulated supervisor."""
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from reil.envs import nav as nav_pkg  # noqa: E402
+from reil.envs.nav import control  # noqa: E402
+from reil.envs.nav.env import (MAX_EPISODE_STEPS, NavObstacleAvoidanceEnv,  # noqa: E402
+                               NavTargetHittingEnv)
+from reil.supervisors.nav import NavSupervisor, expert_action, in_d_good  # noqa: E402
+
+ENVS = {"oa": NavObstacleAvoidanceEnv, "th": NavTargetHittingEnv}
+# paper episode lengths (SPEC 4): OA about 35-46, TH about 17-23
+EXPERT_LENGTHS = {"oa": (35, 46), "th": (17, 23)}
+
+
+@pytest.fixture(scope="module")
+def envs():
+    made = {k: cls(render_mode="rgb_array") for k, cls in ENVS.items()}
+    yield made
+    for e in made.values():
+        e.close()
+
+
+def run_expert(env, seed):
+    obs, info = env.reset(seed=seed)
+    rewards = []
+    while True:
+        obs, r, term, trunc, info = env.step(expert_action(info))
+        rewards.append(r)
+        if term or trunc:
+            return info, rewards, term, trunc
+
+
+# ---- environment contract ---------------------------------------------------------------
+
+@pytest.mark.parametrize("env_id", list(nav_pkg.ENV_IDS))
+def test_registered_envs_pass_gymnasium_env_checker(env_id):
+    nav_pkg.register_nav()
+    nav_pkg.register_nav()  # idempotent
+    env = gym.make(env_id, render_mode="rgb_array")
+    assert env.spec.max_episode_steps == MAX_EPISODE_STEPS == nav_pkg.MAX_EPISODE_STEPS
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (30, 40, 3) and obs.dtype == np.uint8
+    assert env.render().shape == (30, 40, 3)
+    env.close()
+
+
+@pytest.mark.parametrize("task", ["oa", "th"])
+def test_reset_is_deterministic_per_seed_and_varies_across_seeds(envs, task):
+    env = envs[task]
+    key = "obstacle" if task == "oa" else "target"
+    runs = []
+    for seed in (7, 7, 8):
+        obs, info = env.reset(seed=seed)
+        frames = [obs]
+        for a in ([0.1, 0.3], [0.05, -0.4], [0.1, 0.0]):
+            frames.append(env.step(np.array(a, dtype=np.float32))[0])
+        runs.append((np.stack(frames), info[key], env.pose()))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert np.array_equal(runs[0][1], runs[1][1]) and runs[0][2] == runs[1][2]
+    assert not np.allclose(runs[0][1], runs[2][1])
+
+
+@pytest.mark.parametrize("task", ["oa", "th"])
+def test_info_exposes_privileged_state(envs, task):
+    _, info = envs[task].reset(seed=0)
+    for k in ("task", "x", "y", "yaw", "v", "omega", "goal", "room", "robot_radius", "success", "failure"):
+        assert k in info
+    extra = ("obstacle", "obstacle_radius", "goal_x") if task == "oa" else ("target", "target_radius")
+    assert all(k in info for k in extra)
+    assert info["success"] is False and info["failure"] == ""
+
+
+def test_driving_straight_into_the_obstacle_terminates_as_failure(envs):
+    env = envs["oa"]
+    env.reset(seed=3)
+    for _ in range(MAX_EPISODE_STEPS):
+        _, r, term, trunc, info = env.step(np.array([0.1, 0.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert term and not trunc
+    assert info["failure"] == "obstacle" and not info["success"]
+    assert r == 1.0
+    # the contact is physical: the chassis stopped at the obstacle's surface, not inside it
+    gap = math.hypot(*(info["obstacle"] - [info["x"], info["y"]])) - info["obstacle_radius"] - info["robot_radius"]
+    assert -0.01 < gap < 0.01
+
+
+def test_reversing_into_the_back_wall_terminates_as_failure(envs):
+    env = envs["th"]
+    env.reset(seed=0)
+    for _ in range(20):
+        _, r, term, trunc, info = env.step(np.array([-0.1, 0.0], dtype=np.float32))
+        if term:
+            break
+    assert term and info["failure"] == "wall" and not info["success"]
+
+
+def test_episode_truncates_at_75_steps_when_standing_still(envs):
+    env = envs["th"]
+    env.reset(seed=0)
+    for t in range(1, MAX_EPISODE_STEPS + 1):
+        _, r, term, trunc, _ = env.step(np.zeros(2, dtype=np.float32))
+        assert not term and r == 1.0
+        assert trunc == (t == MAX_EPISODE_STEPS)
+
+
+def test_out_of_range_actions_are_clipped_to_the_speed_bounds(envs):
+    env = envs["th"]
+    env.reset(seed=0)
+    for _ in range(4):
+        _, _, _, _, info = env.step(np.array([5.0, 0.0], dtype=np.float32))
+    assert info["v"] == pytest.approx(0.1, abs=0.005)
+
+
+def test_top_down_map_is_an_rgb_image(envs):
+    envs["oa"].reset(seed=0)
+    img = envs["oa"].top_down_map(160)
+    assert img.shape == (160, 160, 3) and img.dtype == np.uint8 and img.std() > 0
+
+
+# ---- low-level controller -----------------------------------------------------------------
+
+def _params():
+    return control.DriveParams(wheel_radius=0.033, track=0.13, dt=0.01, u_max=0.05)
+
+
+def test_body_to_wheels_and_back_is_identity():
+    p = _params()
+    for v, w in [(0.1, 0.0), (0.0, 0.4), (-0.07, 0.25)]:
+        assert control.wheels_to_body(*control.body_to_wheels(v, w, p), p) == pytest.approx((v, w))
+
+
+def test_drive_step_is_quiet_on_target_and_winds_up_no_further_than_the_motor_limit():
+    p = _params()
+    wl, wr = control.body_to_wheels(0.1, 0.2, p)
+    s, ul, ur = control.drive_step(p, control.DriveState(), 0.1, 0.2, wl, wr)
+    assert (ul, ur) == (0.0, 0.0) and s == control.DriveState()
+    s = control.DriveState()
+    for _ in range(10_000):  # wheels blocked: the error never goes away
+        s, ul, ur = control.drive_step(p, s, 0.1, 0.0, 0.0, 0.0)
+    assert s.int_left == pytest.approx(p.u_max) and ul == pytest.approx(p.u_max)
+
+
+def test_outer_loop_corrects_a_wheel_speed_difference_in_opposite_directions():
+    p = _params()
+    wl, wr = control.body_to_wheels(0.1, 0.0, p)
+    # both wheels at the right mean speed, but turning left: the outer loop pushes them apart
+    _, ul, ur = control.drive_step(p, control.DriveState(), 0.1, 0.0, wl - 0.5, wr + 0.5)
+    assert ul > 0 > ur
+
+
+@pytest.mark.parametrize("v,omega", [(0.1, 0.0), (0.05, 0.3), (0.0, -0.4), (-0.05, 0.2)])
+def test_low_level_controller_tracks_body_velocity_in_steady_state(envs, v, omega):
+    """Tolerance: within 5 mm/s and 0.02 rad/s after 2 s (4 agent steps) of a constant command."""
+    env = envs["th"]
+    env.reset(seed=0)
+    for _ in range(6):
+        _, _, term, _, info = env.step(np.array([v, omega], dtype=np.float32))
+        assert not term
+    assert info["v"] == pytest.approx(v, abs=0.005)
+    assert info["omega"] == pytest.approx(omega, abs=0.02)
+
+
+# ---- simulated supervisor -----------------------------------------------------------------
+
+@pytest.mark.parametrize("task", ["oa", "th"])
+def test_expert_alone_succeeds_in_paper_episode_lengths(envs, task):
+    lo, hi = EXPERT_LENGTHS[task]
+    sup = NavSupervisor()
+    for seed in range(5):
+        info, rewards, term, trunc = run_expert(envs[task], seed)
+        assert term and not trunc and info["success"], (seed, info["failure"])
+        assert lo <= len(rewards) <= hi, (seed, len(rewards))
+        assert sup.task_done(None, info)
+        # universal reward: 1 until the successful last step, 2 / (1 - 0.95) = 40 on it
+        assert rewards[:-1] == [1.0] * (len(rewards) - 1) and rewards[-1] == pytest.approx(40.0)
+
+
+def test_task_done_is_false_before_the_goal(envs):
+    _, info = envs["oa"].reset(seed=0)
+    assert not NavSupervisor().task_done(None, info)
+
+
+def _oa_state(**kw):
+    s = {"task": "oa", "x": -0.4, "y": 0.0, "yaw": 0.0, "goal": np.array([0.9, 0.0]), "goal_x": 0.9,
+         "obstacle": np.array([0.1, 0.0]), "obstacle_radius": 0.08, "robot_radius": 0.1,
+         "room": np.array([-1.2, 1.3, -0.6, 0.6])}
+    s.update(kw)
+    return s
+
+
+VIA = math.atan2(0.3, 0.5)  # bearing of the via point beside the obstacle from (-0.4, 0)
+
+
+def test_supervisor_takes_over_on_a_collision_course_and_not_in_a_good_state():
+    sup = NavSupervisor()
+    sup.reset(None, None)
+    # 0.5 m from the obstacle, heading for the gap beside it: good
+    assert not sup.wants_control(None, _oa_state(yaw=VIA))
+    # heading straight at it, 0.12 m of free space left: bad
+    assert sup.wants_control(None, _oa_state(x=-0.2, yaw=0.0))
+
+
+def test_supervisor_hands_back_only_inside_the_tighter_bounds():
+    sup = NavSupervisor()
+    sup.reset(None, None)
+    assert sup.wants_control(None, _oa_state(yaw=VIA + math.radians(90)))  # turned far off course
+    # 45 deg off the via point: inside the take-over bound, outside the hand-back bound
+    between = _oa_state(yaw=VIA + math.radians(45))
+    assert in_d_good(between) and not in_d_good(between, strict=True)
+    assert sup.wants_control(None, between)  # keeps control
+    assert not sup.wants_control(None, _oa_state(yaw=VIA))  # hands back
+    assert not sup.wants_control(None, between)  # and does not take over again there
+
+
+def test_supervisor_label_is_its_controller_action_on_agent_steps_too():
+    sup = NavSupervisor()
+    s = _oa_state(yaw=VIA)
+    assert not sup.wants_control(None, s)
+    assert np.array_equal(sup.label(None, s), expert_action(s))
+    a = sup.label(None, s)
+    assert a.shape == (2,) and abs(a[0]) <= 0.1 and abs(a[1]) <= 0.4
+
+
+@pytest.mark.parametrize("task,agent_action", [("oa", (0.1, 0.0)), ("th", (0.1, 0.3))])
+def test_supervisor_rescues_a_bad_agent_and_hands_back(envs, task, agent_action):
+    env, sup = envs[task], NavSupervisor()
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        sup.reset(obs, info)
+        flags = []
+        while True:
+            f = sup.wants_control(obs, info)
+            flags.append(f)
+            a = sup.act(obs, info) if f else np.array(agent_action, dtype=np.float32)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        assert info["success"], (seed, info["failure"])
+        assert any(flags) and not all(flags)
+        # at least one hand-back: a supervised step followed by an agent step
+        assert any(a and not b for a, b in zip(flags, flags[1:]))
