@@ -14,7 +14,7 @@ def add_parser(sub) -> None:
     t = esub.add_parser("train", help="train the expert with plain TD3 (no interventions)")
     t.add_argument("task", choices=["cartpole"])
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--max-steps", type=int, default=60_000)
+    t.add_argument("--max-steps", type=int, default=150_000)
     t.add_argument("--out", default=None, help="checkpoint path (default: the packaged expert)")
     t.set_defaults(handler=_train)
     c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps")

@@ -77,8 +77,15 @@ class ContinuousCartPoleEnv(gym.Env):
         self.state: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Uniform reset in [-0.05, 0.05]^4; `options={"low": ..., "high": ...}` (scalars or
+        4-vectors) widens it, as Gymnasium's classic-control CartPole allows."""
         super().reset(seed=seed)
-        self.state = self.np_random.uniform(-RESET_BOUND, RESET_BOUND, size=(4,)).astype(np.float32)
+        low, high = -RESET_BOUND, RESET_BOUND
+        if options:
+            low, high = np.asarray(options.get("low", low), np.float64), np.asarray(options.get("high", high), np.float64)
+            if np.any(low > high):
+                raise ValueError(f"reset options need low <= high, got low={low}, high={high}")
+        self.state = self.np_random.uniform(low, high, size=(4,)).astype(np.float32)
         return self.state.copy(), {}
 
     def step(self, action):

@@ -83,6 +83,7 @@ def run_episode(
     max_steps: int | None = None,
     on_step: Callable[[Step], None] | None = None,
     keep_info: bool = False,
+    reset_options: dict | None = None,
 ) -> Episode:
     """Run one episode; returns its record.
 
@@ -93,7 +94,7 @@ def run_episode(
     high = np.asarray(env.action_space.high, np.float32)
     half_range = (high - low) / 2.0
     t0 = time.perf_counter()
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=reset_options)
     agent.reset()
     supervisor.reset(obs, info)
     f_demo = int(supervisor.wants_control(obs, info))

@@ -18,6 +18,10 @@ from reil.interaction.loop import Step
 from reil.interaction.seeding import learner_key, train_key
 
 
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or infinite; the last good checkpoint is kept."""
+
+
 @functools.partial(jax.jit, static_argnums=(0, 5), donate_argnums=(2,))
 def add_and_train(learner: Learner, state: LearnerState, buffer: ReplayBuffer, row: Batch, key, n_updates: int):
     """Append one transition, then `n_updates` updates once the memory holds a minibatch.
@@ -78,8 +82,12 @@ class OnlineLearner:
         n = self.learner.config.updates_per_step if n_updates is None else n_updates
         self.state, self.buffer, self.metrics, finite = add_and_train(
             self.learner, self.state, self.buffer, step_to_row(step), train_key(self.seed, self.env_steps), n)
-        self._finite = self._finite & finite  # stays on device: no sync per step
         self.env_steps += 1
+        # This sync costs nothing extra: the next action needs these updates finished anyway.
+        # Checking here stops a diverged learner before its NaN actions reach the environment.
+        if not bool(finite):
+            self._finite = False
+            raise TrainingDiverged(f"a loss became NaN/inf after environment step {self.env_steps - 1}")
 
     def pretrain(self, n_updates: int) -> dict:
         key = jax.random.fold_in(learner_key(self.seed), -1 & 0x7FFFFFFF)
@@ -88,7 +96,7 @@ class OnlineLearner:
         return m
 
     def all_finite(self) -> bool:
-        """True while no loss so far was NaN or infinite (one device sync)."""
+        """True while no loss so far was NaN or infinite."""
         return bool(self._finite)
 
     def scalar_metrics(self) -> dict:

@@ -1,12 +1,17 @@
-"""Every random number of a run is a pure function of `(seed, episode, step)`.
+"""Every random number of a run is a pure function of `(seed, episode)` or `(seed, env_step)`.
 
 So a resumed run needs only its counters to continue exactly, and the vectorised benchmark can
-draw the very same reset states and exploration noise as `reil train` for the same seed.
+draw the very same reset states and exploration noise as `reil train` for the same seed:
+- reset of episode `e`: `env.reset(seed=episode_seed(seed, e))`;
+- exploration noise of global environment step `g`: row `g` of `noise_table(seed, ...)`;
+- learner updates after global step `g`: `train_key(seed, g)`.
 """
 from __future__ import annotations
 
 import jax
 import numpy as np
+
+NOISE_CHUNK = 10_000  # noise rows are generated in chunks: row g lives in chunk g // NOISE_CHUNK
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -14,9 +19,34 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode, 0]).generate_state(1)[0])
 
 
-def noise_rng(seed: int, episode: int) -> np.random.Generator:
-    """Exploration noise of one episode: one `standard_normal(act_dim)` draw per step."""
-    return np.random.default_rng(np.random.SeedSequence([seed, episode, 1]))
+def _noise_chunk(seed: int, chunk: int, act_dim: int) -> np.ndarray:
+    return np.random.default_rng(np.random.SeedSequence([seed, chunk, 1])).standard_normal((NOISE_CHUNK, act_dim))
+
+
+def noise_table(seed: int, start: int, n: int, act_dim: int) -> np.ndarray:
+    """Standard-normal exploration noise of global steps `start .. start+n-1`, shape (n, act_dim)."""
+    if n <= 0:
+        return np.zeros((0, act_dim))
+    first, last = start // NOISE_CHUNK, (start + n - 1) // NOISE_CHUNK
+    rows = np.concatenate([_noise_chunk(seed, c, act_dim) for c in range(first, last + 1)])
+    off = start - first * NOISE_CHUNK
+    return rows[off:off + n]
+
+
+class StepNoise:
+    """The loop's noise source: `standard_normal(shape)` returns the row of the next global step."""
+
+    def __init__(self, seed: int, act_dim: int, start: int = 0):
+        self.seed, self.act_dim, self.g = seed, act_dim, start
+        self._chunk_id, self._chunk = -1, None
+
+    def standard_normal(self, shape) -> np.ndarray:
+        c = self.g // NOISE_CHUNK
+        if c != self._chunk_id:
+            self._chunk_id, self._chunk = c, _noise_chunk(self.seed, c, self.act_dim)
+        row = self._chunk[self.g - c * NOISE_CHUNK]
+        self.g += 1
+        return row.reshape(shape)
 
 
 def learner_key(seed: int) -> jax.Array:
@@ -24,5 +54,5 @@ def learner_key(seed: int) -> jax.Array:
 
 
 def train_key(seed: int, env_step: int) -> jax.Array:
-    """The key of the learner updates that follow environment step `env_step`."""
+    """The key of the learner updates that follow global environment step `env_step` (0-based)."""
     return jax.random.fold_in(jax.random.PRNGKey(seed), env_step)

@@ -19,17 +19,13 @@ from reil.algorithms.reil import Learner
 from reil.data.buffer import ReplayBuffer
 from reil.data.rundir import RunDir
 from reil.interaction.loop import run_episode
-from reil.interaction.online import OnlineLearner
-from reil.interaction.seeding import episode_seed, noise_rng
+from reil.interaction.online import OnlineLearner, TrainingDiverged
+from reil.interaction.seeding import StepNoise, episode_seed
 from reil.metrics.episode import cartpole_success
 from reil.supervisors.base import Supervisor
 from reil.tasks import Task, get_task
 
 PRETRAIN_EPISODE_OFFSET = 1_000_000  # seeds of demonstration episodes never meet IIL episodes'
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss became NaN or infinite; the last good checkpoint is kept."""
 
 
 class AlwaysInControl(Supervisor):
@@ -109,20 +105,22 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
         rd.save_checkpoint((online.state, online.buffer), counters)
 
     bar = _Progress(budget, enabled=progress, initial=counters["env_steps"])
+    noise = StepNoise(seed, learner.act_dim, start=counters["env_steps"])
     tb_started = False
     try:
         while not _finished(counters, task, budget):
             if stop_after_episodes is not None and counters["episodes"] >= stop_after_episodes:
                 break
             ep_index = counters["episodes"]
-            ep = run_episode(env, online.policy, supervisor, seed=episode_seed(seed, ep_index),
-                             noise=noise_rng(seed, ep_index), noise_std=config.exploration_noise,
-                             max_steps=budget - counters["env_steps"],
-                             on_step=lambda s: (online.observe(s), bar.advance(s.f_demo)))
-            if not online.all_finite():
+            try:
+                ep = run_episode(env, online.policy, supervisor, seed=episode_seed(seed, ep_index),
+                                 noise=noise, noise_std=config.exploration_noise,
+                                 max_steps=budget - counters["env_steps"],
+                                 on_step=lambda s: (online.observe(s), bar.advance(s.f_demo)))
+            except TrainingDiverged as e:
                 raise TrainingDiverged(
-                    f"a loss became NaN/inf during episode {ep_index}; training stopped, the last good "
-                    f"checkpoint (after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}")
+                    f"{e} (episode {ep_index}); training stopped, the last good checkpoint "
+                    f"(after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}") from None
             counters["episodes"] += 1
             counters["env_steps"] += len(ep)
             counters["supervised_steps"] += ep.supervised_steps
@@ -166,10 +164,11 @@ def _finished(counters: dict, task: Task, budget: int) -> bool:
 def _pretrain(env, online: OnlineLearner, supervisor: Supervisor, config: ReILConfig, seed: int, counters: dict):
     """Whole-task supervisor demonstrations into the memory, then BC on them alone."""
     demo = AlwaysInControl(supervisor)
+    noise = StepNoise(seed + PRETRAIN_EPISODE_OFFSET, online.learner.act_dim)
     k = 0
     while counters["pretrain_steps"] < config.pretrain_demo_steps:
         ep = run_episode(env, online.policy, demo, seed=episode_seed(seed, PRETRAIN_EPISODE_OFFSET + k),
-                         noise=noise_rng(seed, PRETRAIN_EPISODE_OFFSET + k), noise_std=config.exploration_noise,
+                         noise=noise, noise_std=config.exploration_noise,
                          max_steps=config.pretrain_demo_steps - counters["pretrain_steps"],
                          on_step=lambda s: online.observe(s, n_updates=0))
         counters["pretrain_steps"] += len(ep)

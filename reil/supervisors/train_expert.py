@@ -21,12 +21,17 @@ from reil.algorithms.config import make_config
 from reil.envs.cartpole import MAX_EPISODE_STEPS, cartpole_failed, cartpole_step
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner
-from reil.interaction.seeding import episode_seed, noise_rng
+from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
 from reil.supervisors.base import Supervisor
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
                   updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
+
+
+# Half the training episodes start anywhere in (roughly) D_good, not only near upright: the
+# expert must recover the states where it takes over, which upright starts never visit.
+WIDE_RESET = {"low": [-2.0, -2.0, -0.2, -2.0], "high": [2.0, 2.0, 0.2, 2.0]}
 
 
 class NoSupervisor(Supervisor):
@@ -62,8 +67,22 @@ def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345) ->
     return int(jnp.sum(lengths >= MAX_EPISODE_STEPS))
 
 
-def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 60_000, target: int = 99,
-                          eval_every: int = 2_000, log=print) -> dict:
+def recoveries(act_fn, params, n_trials: int = 200, seed: int = 54321, horizon: int = 500) -> int:
+    """Of `n_trials` states drawn on the edge of D_good (|x| 1.9-2.0 moving outwards, or the
+    pole at 10-12 degrees), how many the policy keeps up for `horizon` steps."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-0.3, 0.3, (n_trials, 4))
+    half = n_trials // 2
+    sign = rng.choice([-1.0, 1.0], n_trials)
+    s[:half, 0] = sign[:half] * rng.uniform(1.9, 2.0, half)
+    s[:half, 1] = sign[:half] * rng.uniform(0.0, 1.0, half)
+    s[half:, 2] = sign[half:] * rng.uniform(0.17, 0.21, n_trials - half)
+    lengths = balance_lengths(act_fn, params, jnp.asarray(s, jnp.float32), horizon)
+    return int(jnp.sum(lengths >= horizon))
+
+
+def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
+                          eval_every: int = 2_000, recover_target: int = 150, log=print) -> dict:
     from reil.interaction.train import make_learner
 
     env = gym.make("reil/ContinuousCartPole-v0")
@@ -73,26 +92,31 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 60_00
     sup = NoSupervisor()
     t0, steps, ep, next_eval, best = time.perf_counter(), 0, 0, eval_every, -1
     act_fn = learner.actor_net.apply
+    noise = StepNoise(seed, learner.act_dim)
     result = {}
     while steps < max_steps:
-        e = run_episode(env, online.policy, sup, seed=episode_seed(seed, ep), noise=noise_rng(seed, ep),
-                        noise_std=config.exploration_noise, max_steps=max_steps - steps, on_step=online.observe)
+        e = run_episode(env, online.policy, sup, seed=episode_seed(seed, ep), noise=noise,
+                        noise_std=config.exploration_noise, max_steps=max_steps - steps, on_step=online.observe,
+                        reset_options=WIDE_RESET if ep % 2 else None)
         steps += len(e)
         ep += 1
         if steps >= next_eval:
             next_eval = steps + eval_every
             ok = balance_successes(act_fn, online.state.actor)
-            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100")
-            if ok > best:
-                best = ok
-                result = {"env_steps": steps, "episodes": ep, "balanced_of_100": ok, "seed": seed}
+            rec = recoveries(act_fn, online.state.actor)
+            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/200")
+            score = ok + rec
+            if score > best:
+                best = score
+                result = {"env_steps": steps, "episodes": ep, "balanced_of_100": ok, "recovered_of_200": rec,
+                          "seed": seed}
                 save_policy(out, online.state.actor, {
                     "act_dim": learner.act_dim, "hidden": list(config.hidden), "activation": config.activation,
                     "squash": config.squash, "low": list(learner.low), "high": list(learner.high),
                     "trained_with": {"command": f"reil expert train cartpole --seed {seed}", **result,
                                      "td3": {k: v for k, v in EXPERT_TD3.items()}},
                 })
-            if ok >= target:
+            if ok >= target and rec >= recover_target:
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
     return result

@@ -1,0 +1,150 @@
+"""`reil train --offline DATASET`: the paper's offline mode - no environment, no supervisor.
+
+The replay memory is filled with every row of a dataset recorded by `reil record` or
+`reil teleop` (`f_demo` / `f_demo_next` from the step infos, so the ReIL flags and rewards are
+computed exactly as online), then the learner runs its updates and a run directory with a
+checkpoint is written that `reil eval RUN_DIR` runs.
+
+Update budget: the online ratio carried over, `updates_per_step` x rows (CartPole's U/S), or
+where that is 0 `epochs_per_episode` passes of minibatches over the memory. Navigation
+datasets (image observations, sequence model) are left to the sequence learner's own offline
+path and are refused here.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from reil.cli.common import parse_overrides, user_errors
+from reil.cli.main import UserError
+
+CHUNK = 1000  # updates per compiled call (and per metrics row)
+
+
+def offline_updates(config, rows: int) -> int:
+    if config.updates_per_step > 0:
+        return config.updates_per_step * rows
+    return config.epochs_per_episode * math.ceil(rows / config.batch_size)
+
+
+def memory_from_transitions(tr, capacity: int):
+    """A full `ReplayBuffer` holding the dataset's rows in order."""
+    import jax.numpy as jnp
+
+    from reil.data.buffer import Batch, ReplayBuffer
+
+    n = len(tr)
+    f = np.float32
+
+    def pad(x):
+        x = np.asarray(x, f).reshape(n, -1) if x.ndim > 1 else np.asarray(x, f)
+        out = np.zeros((capacity, *x.shape[1:]), f)
+        out[:n] = x
+        return jnp.asarray(out)
+
+    data = Batch(obs=pad(tr.obs.reshape(n, -1)), action=pad(tr.action), r_task=pad(tr.r_task),
+                 next_obs=pad(tr.next_obs.reshape(n, -1)), terminated=pad(tr.terminated), f_demo=pad(tr.f_demo),
+                 f_demo_next=pad(tr.f_demo_next))
+    demo = np.flatnonzero(tr.f_demo > 0).astype(np.int32)
+    demo_idx = np.zeros(capacity, np.int32)
+    demo_idx[:len(demo)] = demo
+    i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+    return ReplayBuffer(data, i32(n), i32(n % capacity), jnp.asarray(demo_idx), i32(len(demo)), i32(len(demo) % capacity))
+
+
+def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, overrides: dict | None = None,
+                  progress: bool = False) -> dict:
+    import jax
+
+    from reil.algorithms.config import make_config
+    from reil.data.dataset import DatasetError, load_transitions
+    from reil.data.rundir import RunDir
+    from reil.interaction.online import OnlineLearner
+    from reil.interaction.seeding import learner_key
+    from reil.interaction.train import default_run_dir, make_learner
+    from reil.tasks import TASKS
+
+    import gymnasium as gym
+
+    import reil
+
+    tr = load_transitions(dataset)
+    task_name = tr.meta["reil"].get("task")
+    if task_name not in TASKS:
+        raise DatasetError(f"dataset {dataset!r} holds task {task_name!r}; offline training supports "
+                           f"{', '.join(TASKS)} (navigation sequence models train offline through their own learner)")
+    task = TASKS[task_name]
+    env = gym.make(task.env_id)
+    if tuple(env.observation_space.shape) != tuple(tr.obs.shape[1:]) or tuple(env.action_space.shape) != tuple(tr.action.shape[1:]):
+        raise DatasetError(f"dataset {dataset!r} does not match {task.env_id}: observations {tr.obs.shape[1:]}, "
+                           f"actions {tr.action.shape[1:]}")
+    if not (np.all(np.isfinite(tr.obs)) and np.all(np.isfinite(tr.action)) and np.all(np.isin(tr.f_demo, (0, 1)))):
+        raise DatasetError(f"dataset {dataset!r} holds non-finite observations/actions or f_demo outside {{0, 1}}")
+    overrides = dict(overrides or {})
+    config = make_config(algo, task.family, **overrides)
+    if config.pretrain_demo_steps:
+        # offline, the dataset is the demonstration data: no separate collection phase
+        config = config.replace(pretrain_demo_steps=0)
+    # the whole dataset must fit: a ring would silently drop its first rows
+    config = config.replace(buffer_capacity=max(config.buffer_capacity, len(tr)))
+    n_updates = offline_updates(config, len(tr))
+    path = run_dir if run_dir is not None else default_run_dir(task.name, f"{algo}-offline", seed)
+    rd = RunDir.create(path, {"task": task.name, "algo": algo, "seed": int(seed), "budget": len(tr),
+                              "config": config.to_dict(), "reil_version": reil.__version__,
+                              "offline": {"dataset": str(dataset), "episodes": tr.episodes, "rows": len(tr),
+                                          "updates": n_updates}})
+    learner = make_learner(config, env)
+    env.close()
+    online = OnlineLearner(learner, seed)
+    buffer = memory_from_transitions(tr, config.buffer_capacity)
+    state = online.state
+    t0 = time.perf_counter()
+    if config.pretrain_updates:
+        state, _ = learner.pretrain_bc(state, buffer, jax.random.fold_in(learner_key(seed), -1 & 0x7FFFFFFF),
+                                       config.pretrain_updates)
+    done = 0
+    key = jax.random.fold_in(learner_key(seed), 0x0FF)
+    while done < n_updates:
+        n = min(CHUNK, n_updates - done)
+        state, metrics = learner.train(state, buffer, jax.random.fold_in(key, done), n)
+        done += n
+        m = {k: float(v) for k, v in metrics.items()}
+        if not all(math.isfinite(v) for v in m.values()):
+            rd.close()
+            raise UserError(f"a loss became NaN/inf after {done} offline updates; training stopped")
+        rd.append_metrics({"updates": done, "wall_time_s": time.perf_counter() - t0, **m})
+        rd.log_scalars(m, done)
+        if progress:
+            print(f"\rupdates {done}/{n_updates}", end="", flush=True)
+    if progress:
+        print()
+    counters = {"episodes": tr.episodes, "env_steps": len(tr), "supervised_steps": int(tr.f_demo.sum()),
+                "wall_time_s": time.perf_counter() - t0, "success": False, "pretrain_steps": 0,
+                "offline_updates": done}
+    rd.save_checkpoint((state, buffer), counters)
+    summary = {"task": task.name, "algo": algo, "seed": int(seed), "offline": True, "dataset": str(dataset),
+               "episodes": tr.episodes, "rows": len(tr), "supervised_steps": counters["supervised_steps"],
+               "updates": done, "wall_time_s": round(counters["wall_time_s"], 3), "run_dir": str(rd.path)}
+    rd.write_summary(summary)
+    rd.close()
+    return summary
+
+
+def run_offline(args) -> int:
+    """The `reil train --offline DATASET` handler."""
+    from reil.data.dataset import DatasetError
+
+    if getattr(args, "resume", None):
+        raise UserError("--offline trains from a dataset; it cannot be combined with --resume")
+    with user_errors():
+        try:
+            s = train_offline(args.offline, args.algo, args.seed, args.run_dir, parse_overrides(args.set),
+                              progress=not args.no_progress)
+        except DatasetError as e:
+            raise UserError(str(e)) from None
+    print(f"offline {s['task']} {s['algo']} seed {s['seed']}: {s['rows']} rows from {s['episodes']} episodes "
+          f"({s['supervised_steps']} supervised) | {s['updates']} updates | {s['wall_time_s']:.1f} s | "
+          f"run directory {s['run_dir']}")
+    return 0

@@ -1,0 +1,73 @@
+"""`reil record TASK --episodes N --dataset ID`: a simulated supervisor, no window, the agent
+learning online as in `reil train`; every episode is appended to a Minari dataset as it ends.
+
+`reil record nav --task oa|th` records the navigation expert's interventions on a zero agent
+(the sequence learner is not wired in here yet)."""
+from __future__ import annotations
+
+import argparse
+
+from reil.cli.common import parse_overrides, user_errors
+from reil.cli.main import UserError
+
+NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
+
+
+def add_parser(sub) -> None:
+    from reil.algorithms.config import ALGORITHMS
+    from reil.tasks import TASKS
+
+    p = sub.add_parser("record", help="record a dataset with a simulated supervisor (no window)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("task", help=f"task: {', '.join([*TASKS, 'nav'])}")
+    p.add_argument("--task", dest="nav_task", choices=sorted(NAV_ENVS), default="oa", help="navigation task")
+    p.add_argument("--episodes", type=int, required=True, help="episodes to add")
+    p.add_argument("--dataset", required=True, help="Minari dataset id (e.g. reil/cartpole-sim-v0) or a path")
+    p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-dir", default=None, help="learner run directory (default runs/record-TASK-ALGO-sSEED; "
+                                                   "an existing one is resumed)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
+    p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
+    p.add_argument("--no-learn", action="store_true", help="record without a learner (the agent proposes zero)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    import gymnasium as gym
+
+    import reil  # noqa: F401
+    from reil.data.dataset import DatasetWriter
+    from reil.teleop.session import Session, open_run
+    from reil.tasks import get_task
+
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    with user_errors():
+        if args.task == "nav":
+            from reil.supervisors.nav import NavSupervisor
+
+            task_name, env, sup, rd = f"nav-{args.nav_task}", gym.make(NAV_ENVS[args.nav_task]), NavSupervisor(), None
+            mode = "none"
+        else:
+            task = get_task(args.task)
+            task_name, env, sup = task.name, gym.make(task.env_id), task.make_supervisor()
+            rd, mode = None, "none"
+            if not args.no_learn:
+                run_dir = args.run_dir or f"runs/record-{task.name}-{args.algo}-s{args.seed}"
+                rd, resumed = open_run(task.name, args.algo, args.seed, run_dir, parse_overrides(args.set))
+                print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
+                mode = "step"
+        ds = DatasetWriter.open(args.dataset, env, task_name)
+        print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
+        session = Session(env, sup, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed, max_steps=args.max_steps)
+        try:
+            for _ in range(args.episodes):
+                r = session.run_one()
+                print(f"episode {r.index}: {len(r.steps)} steps, {int(sum(s.f_demo for s in r.steps))} supervised")
+        finally:
+            session.close()
+    print(f"dataset {ds.loc.dataset_id}: {ds.total_episodes} episodes, {ds.meta['total_steps']} steps")
+    return 0

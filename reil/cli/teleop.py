@@ -1,0 +1,108 @@
+"""`reil teleop cartpole` / `reil teleop nav --task oa|th`: you are the supervisor.
+
+A window shows the scene and a HUD; hold Space (or the gamepad's right shoulder) to take
+over, steer with the arrows (left stick), Enter (A) for task end, P pause, Esc quit. Each
+episode is appended to a Minari dataset when it ends; the learner's run directory is
+checkpointed after each episode, and running the same command again resumes both.
+"""
+from __future__ import annotations
+
+import argparse
+
+from reil.cli.common import parse_overrides, user_errors
+from reil.cli.main import UserError
+
+NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
+CARTPOLE_HZ, NAV_HZ = 50.0, 2.0
+
+
+def add_parser(sub) -> None:
+    from reil.algorithms.config import ALGORITHMS
+
+    p = sub.add_parser("teleop", help="supervise the agent yourself (keyboard or gamepad)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("env", choices=["cartpole", "nav"])
+    p.add_argument("--task", choices=sorted(NAV_ENVS), default="oa", help="navigation task")
+    p.add_argument("--dataset", default=None, help="Minari dataset id or path (default reil/ENV-teleop-v0); appended")
+    p.add_argument("--run-dir", default=None, help="learner run directory (default runs/teleop-ENV-ALGO-sSEED; "
+                                                   "an existing one is resumed)")
+    p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
+    p.add_argument("--train", choices=["background", "step"], default="background",
+                   help="learner updates in a background thread, or U/S updates inside every step")
+    p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
+    p.add_argument("--episodes", type=int, default=None, help="stop after this many episodes (default: until Esc)")
+    p.add_argument("--no-gamepad", action="store_true", help="ignore connected gamepads")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    import gymnasium as gym
+
+    import reil  # noqa: F401
+    from reil.data.dataset import DatasetWriter
+    from reil.supervisors.human import CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor, KeyboardTeleop
+    from reil.teleop.session import Session, open_run
+    from reil.teleop import window as W
+
+    if args.speed <= 0:
+        raise UserError(f"--speed must be > 0, got {args.speed}")
+    if args.episodes is not None and args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    with user_errors():
+        nav = args.env == "nav"
+        controls = NAV_CONTROLS if nav else CARTPOLE_CONTROLS
+        devices = [KeyboardTeleop(controls)]
+        import pygame
+
+        pygame.init()
+        pad = None if args.no_gamepad else GamepadTeleop.first_connected(controls)
+        if pad is not None:
+            devices.append(pad)
+            print(f"gamepad: {pad.joystick.get_name()}")
+        human = HumanSupervisor(devices)
+        if nav:
+            task_name, env_id, scene, size, hz = f"nav-{args.task}", NAV_ENVS[args.task], W.nav_scene, W.NAV_SCENE, NAV_HZ
+        else:
+            task_name, env_id, scene, size, hz = "cartpole", "reil/ContinuousCartPole-v0", W.cartpole_scene, W.CARTPOLE_SCENE, CARTPOLE_HZ
+        inner = gym.make(env_id)
+        ds = DatasetWriter.open(args.dataset or f"reil/{args.env}{'-' + args.task if nav else ''}-teleop-v0", inner, task_name)
+        print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
+        rd, mode = None, "none"
+        if not nav:  # navigation's sequence learner is not wired in yet: the agent proposes zero
+            rd, resumed = open_run("cartpole", args.algo, args.seed,
+                                   args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", parse_overrides(args.set))
+            print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
+            mode = args.train
+        window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}")
+        env = W.PacedEnv(inner, window, hz, args.speed, start_delay_s=1.0)
+        session = Session(env, human, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed)
+        try:
+            run_window_session(session, window, args.episodes)
+        finally:
+            session.close()
+            window.close()
+    print(f"dataset {ds.loc.dataset_id}: {ds.total_episodes} episodes, {ds.meta['total_steps']} steps")
+    return 0
+
+
+def run_window_session(session, window, episodes: int | None = None) -> None:
+    """Episodes until Esc / window closed or `episodes` reached, with the HUD kept current."""
+    window.hud["rates"] = session.rates
+    done = 0
+    while episodes is None or done < episodes:
+        window.hud.update(episode=session.counters["episodes"], supervised=0, steps=0,
+                          supervised_total=session.counters["supervised_steps"], learner=session.learner_status())
+
+        def on_step(s, h=window.hud):
+            h["steps"] += 1
+            h["supervised"] += s.f_demo
+            h["supervised_total"] += s.f_demo
+            if h["steps"] % 25 == 0:
+                h["learner"] = session.learner_status()
+
+        r = session.run_one(on_step)
+        done += 1
+        if r.quit:
+            break

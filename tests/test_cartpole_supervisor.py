@@ -1,0 +1,59 @@
+"""The simulated CartPole supervisor: D_good take-over/hand-back, the shipped expert."""
+import math
+
+import gymnasium as gym
+import numpy as np
+
+import reil  # noqa: F401
+from reil.interaction.loop import run_episode
+from reil.supervisors.cartpole import DGoodSupervisor, ExpertPolicy, expert_path, in_d_good
+from reil.supervisors.train_expert import balance_successes
+
+
+class PushRight:
+    """A bad agent: always full force to the right."""
+
+    def reset(self):
+        pass
+
+    def act(self, obs):
+        return np.array([1.0], np.float32)
+
+
+def test_d_good_bounds():
+    assert in_d_good(np.array([1.99, 2.99, math.radians(11.9), 3.99]))
+    for i, v in enumerate([2.01, 3.01, math.radians(12.1), 4.01]):
+        s = np.zeros(4)
+        s[i] = v
+        assert not in_d_good(s) and not in_d_good(-s)
+
+
+def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reentry():
+    env = gym.make("reil/ContinuousCartPole-v0")
+    ep = run_episode(env, PushRight(), DGoodSupervisor(), seed=0, max_steps=400)
+    f_demo = ep.f_demo
+    expected = np.array([0 if in_d_good(s.obs) else 1 for s in ep.steps])
+    np.testing.assert_array_equal(f_demo, expected)
+    assert f_demo.sum() > 0, "the pushing agent must provoke take-overs"
+    assert np.any(np.diff(f_demo) == -1), "the supervisor must hand back"
+    # f_demo_next is the next step's controller, so flags are computed from recorded facts
+    for a, b in zip(ep.steps[:-1], ep.steps[1:]):
+        assert a.f_demo_next == b.f_demo
+    # while the supervisor drives, the executed action is the expert's (no noise here)
+    expert = ExpertPolicy()
+    for s in ep.steps:
+        if s.f_demo:
+            np.testing.assert_allclose(s.action, np.clip(expert(s.obs), -1, 1), atol=1e-6)
+        else:
+            np.testing.assert_array_equal(s.action, [1.0])
+        np.testing.assert_array_equal(s.agent_action, [1.0])
+        assert s.label is not None
+
+
+def test_shipped_expert_balances_3000_steps_from_reset():
+    # the issue's bar is 95 of 100 (checked when the expert is made); CI checks a sample
+    params, meta, _ = __import__("reil.models.policy", fromlist=["load_policy"]).load_policy(expert_path())
+    from reil.models.policy import actor_from_meta
+
+    assert balance_successes(actor_from_meta(meta).apply, params, n_trials=40, seed=777) >= 38
+    assert meta["trained_with"]["command"].startswith("reil expert train cartpole")

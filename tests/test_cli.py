@@ -1,0 +1,78 @@
+"""Bad input at the command line: one clear line on stderr, non-zero exit, no traceback,
+nothing overwritten."""
+import subprocess
+import sys
+
+import pytest
+
+
+def reil(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "reil.cli.main", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+def assert_one_line_error(r, *needles):
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    for n in needles:
+        assert n in lines[0]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("train", "cartpole", "--algo", "dagger"), "unknown algorithm"),
+    (("train", "pendulum"), "unknown environment"),
+    (("train", "cartpole", "--set", "gamma=1.5"), "gamma"),
+    (("train", "cartpole", "--set", "batch_size=0"), "batch_size"),
+    (("train", "cartpole", "--set", "r_int=500"), "r_int"),
+    (("train", "cartpole", "--set", "nonsense=1"), "unknown config field"),
+    (("train", "cartpole", "--budget", "0"), "budget"),
+])
+def test_bad_train_input_is_one_line_error(tmp_path, args, needle):
+    r = reil(*args, "--run-dir", str(tmp_path / "run"))
+    assert_one_line_error(r, needle)
+    assert not (tmp_path / "run").exists(), "nothing may be written on bad input"
+
+
+def test_missing_run_dir_is_one_line_error(tmp_path):
+    assert_one_line_error(reil("eval", str(tmp_path / "nope")), "not found")
+    assert_one_line_error(reil("train", "--resume", str(tmp_path / "nope")), "not found")
+
+
+def test_foreign_directory_is_one_line_error(tmp_path):
+    (tmp_path / "x.txt").write_text("hi")
+    assert_one_line_error(reil("eval", str(tmp_path)), "not a reil run directory")
+
+
+def test_corrupt_checkpoint_is_one_line_error_and_left_alone(tmp_path):
+    run = tmp_path / "run"
+    r = reil("train", "cartpole", "--run-dir", str(run), "--budget", "60", "--set", "updates_per_step=1", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "environment steps 60" in r.stdout
+    ck = run / "checkpoint.msgpack"
+    ck.write_bytes(b"garbage" * 10)
+    assert_one_line_error(reil("eval", str(run)), "corrupt checkpoint")
+    assert_one_line_error(reil("train", "--resume", str(run)), "corrupt checkpoint")
+    assert ck.read_bytes() == b"garbage" * 10
+
+
+def test_existing_run_dir_is_not_overwritten(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "keep.txt").write_text("precious")
+    assert_one_line_error(reil("train", "cartpole", "--run-dir", str(run)), "already exists")
+    assert (run / "keep.txt").read_text() == "precious"
+
+
+def test_eval_reports_lengths_and_failures(tmp_path):
+    run = tmp_path / "run"
+    assert reil("train", "cartpole", "--run-dir", str(run), "--budget", "50", "--set", "updates_per_step=1",
+                "--no-progress").returncode == 0
+    r = reil("eval", str(run), "--episodes", "3")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    out = json.loads(r.stdout)
+    assert len(out["episode_lengths"]) == 3 and 0 <= out["failures"] <= 3
+    assert_one_line_error(reil("eval", str(run), "--episodes", "0"), "episodes")

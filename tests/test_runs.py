@@ -1,0 +1,92 @@
+"""Run directories: determinism under a seed, exact resume, NaN guard, the one-line summary."""
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from reil.data.rundir import RunDir
+from reil.interaction import online as online_mod
+from reil.interaction.train import TrainingDiverged, new_run, train
+
+FAST = {"updates_per_step": 4}
+
+
+def rows_without_time(rd):
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rd.read_metrics()]
+
+
+def final_actor(rd):
+    from reil.interaction.evaluate import load_online
+
+    return load_online(rd)[2].state.actor
+
+
+def test_same_seed_gives_identical_first_episodes(tmp_path):
+    a = new_run("cartpole", "reil", 3, tmp_path / "a", FAST, budget=300)
+    b = new_run("cartpole", "reil", 3, tmp_path / "b", FAST, budget=300)
+    train(a, progress=False)
+    train(b, progress=False)
+    assert rows_without_time(a) == rows_without_time(b)
+    for x, y in zip(jax.tree.leaves(final_actor(a)), jax.tree.leaves(final_actor(b))):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_other_seed_gives_other_episodes(tmp_path):
+    a = new_run("cartpole", "reil", 3, tmp_path / "a", FAST, budget=200)
+    b = new_run("cartpole", "reil", 4, tmp_path / "b", FAST, budget=200)
+    train(a, progress=False)
+    train(b, progress=False)
+    assert rows_without_time(a) != rows_without_time(b)
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
+    full = new_run("cartpole", "reil", 5, tmp_path / "full", FAST, budget=400)
+    s_full = train(full, progress=False)
+    part = new_run("cartpole", "reil", 5, tmp_path / "part", FAST, budget=400)
+    s1 = train(part, progress=False, stop_after_episodes=4)
+    assert not s1["finished"] and s1["episodes"] == 4
+    # a crash after the metrics row but before the next checkpoint leaves an extra row behind
+    with open(part.path / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"episode": 99}) + "\n")
+    s2 = train(RunDir.open(part.path), progress=False)
+    assert rows_without_time(part) == rows_without_time(full)
+    assert {k: s2[k] for k in ("env_steps", "supervised_steps", "episodes", "success")} == \
+           {k: s_full[k] for k in ("env_steps", "supervised_steps", "episodes", "success")}
+    for x, y in zip(jax.tree.leaves(final_actor(part)), jax.tree.leaves(final_actor(full))):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_nan_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    rd = new_run("cartpole", "reil", 0, tmp_path / "nan", FAST, budget=2000)
+    train(rd, progress=False, stop_after_episodes=2)
+    good = rd.checkpoint_path.read_bytes()
+    original = online_mod.OnlineLearner.observe
+    poison_at = rd.read_metrics()[-1]["env_steps_total"] + 1  # inside the first resumed episode
+
+    def poisoned(self, step, n_updates=None):
+        if self.env_steps == poison_at:
+            self.state = self.state._replace(critic=jax.tree.map(lambda x: x * np.nan, self.state.critic))
+        return original(self, step, n_updates)
+
+    monkeypatch.setattr(online_mod.OnlineLearner, "observe", poisoned)
+    with pytest.raises(TrainingDiverged, match="NaN"):
+        train(RunDir.open(rd.path), progress=False)
+    assert rd.checkpoint_path.read_bytes() == good
+    assert len(rd.read_metrics()) == 2
+
+
+def test_metrics_rows_have_the_documented_fields(tmp_path):
+    rd = new_run("cartpole", "reil", 1, tmp_path / "m", FAST, budget=150)
+    s = train(rd, progress=False)
+    rows = rd.read_metrics()
+    assert rows and s["finished"] and s["env_steps"] == 150
+    for k in ("episode", "length", "supervised_steps", "agent_segments", "env_steps_total",
+              "supervised_steps_total", "wall_time_s"):
+        assert k in rows[-1]
+    assert rows[-1]["env_steps_total"] == sum(r["length"] for r in rows)
+    assert rows[-1]["supervised_steps_total"] == sum(r["supervised_steps"] for r in rows)
+    for r in rows:
+        assert sum(r["agent_segments"]) + r["supervised_steps"] == r["length"]
+    assert json.loads((rd.path / "summary.json").read_text())["env_steps"] == 150
+    assert list((rd.path / "tb").glob("events.out.tfevents.*"))
