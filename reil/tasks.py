@@ -23,9 +23,20 @@ def _cartpole_supervisor():
     return DGoodSupervisor()
 
 
+def _nav_supervisor():
+    from reil.supervisors.nav import NavSupervisor
+
+    return NavSupervisor()
+
+
 TASKS: dict[str, Task] = {
     "cartpole": Task("cartpole", "reil/ContinuousCartPole-v0", "cartpole", _cartpole_supervisor,
                      budget=50_000, success_len=3000),
+    # SPEC 4: 100 online episodes of at most 75 steps (reil.interaction.nav_online)
+    "nav-oa": Task("nav-oa", "reil/NavObstacleAvoidance-v0", "nav", _nav_supervisor, budget=100 * 75,
+                   max_episodes=100),
+    "nav-th": Task("nav-th", "reil/NavTargetHitting-v0", "nav", _nav_supervisor, budget=100 * 75,
+                   max_episodes=100),
 }
 
 

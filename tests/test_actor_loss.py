@@ -83,7 +83,7 @@ def test_only_bc_has_no_critic_and_beta_weighting():
 @pytest.mark.parametrize("algo", [a for a in ALGORITHMS if make_config(a).critic])
 def test_critic_update_moves_no_actor_parameter(algo):
     learner, state = setup(algo)
-    new, _ = learner.update_critic(state, batch(np.array([1, 0, 0, 1], np.float32)), jax.random.PRNGKey(1))
+    new, _ = learner.update_critic(state, batch(np.array([1, 0, 0, 1], np.float32)), jnp.ones((4, 1)))
     for a, b in zip(jax.tree.leaves(state.actor), jax.tree.leaves(new.actor)):
         np.testing.assert_array_equal(a, b)
     assert any(np.any(a != b) for a, b in zip(jax.tree.leaves(state.critic), jax.tree.leaves(new.critic)))
@@ -105,7 +105,7 @@ def test_target_networks_get_no_gradient():
     b = batch(np.array([1, 0, 0, 1], np.float32))
     def loss(targets):
         s = state._replace(actor_target=targets[0], critic_target=targets[1])
-        return learner.critic_loss(s.critic, s, b, jax.random.PRNGKey(0))[0]
+        return learner.critic_loss(s.critic, s, b, jnp.ones((4, 1)))[0]
 
     g = jax.grad(loss)((state.actor_target, state.critic_target))
     for leaf in jax.tree.leaves(g):

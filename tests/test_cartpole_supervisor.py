@@ -10,14 +10,18 @@ from reil.supervisors.cartpole import DGoodSupervisor, ExpertPolicy, expert_path
 from reil.supervisors.train_expert import balance_successes
 
 
-class PushRight:
-    """A bad agent: always full force to the right."""
+class Misguided:
+    """A bad agent: the expert fed a cart position 2.6 m off, so it wanders out of D_good and
+    is pulled back by the supervisor again and again."""
+
+    def __init__(self):
+        self.expert = ExpertPolicy()
 
     def reset(self):
         pass
 
     def act(self, obs):
-        return np.array([1.0], np.float32)
+        return self.expert(obs - np.array([2.6, 0, 0, 0], np.float32))
 
 
 def test_d_good_bounds():
@@ -30,12 +34,13 @@ def test_d_good_bounds():
 
 def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reentry():
     env = gym.make("reil/ContinuousCartPole-v0")
-    ep = run_episode(env, PushRight(), DGoodSupervisor(), seed=0, max_steps=400)
+    agent = Misguided()
+    ep = run_episode(env, agent, DGoodSupervisor(), seed=0, max_steps=400)
     f_demo = ep.f_demo
     expected = np.array([0 if in_d_good(s.obs) else 1 for s in ep.steps])
     np.testing.assert_array_equal(f_demo, expected)
     assert f_demo.sum() > 0, "the pushing agent must provoke take-overs"
-    assert np.any(np.diff(f_demo) == -1), "the supervisor must hand back"
+    assert np.sum(np.diff(f_demo) == -1) >= 2, "the supervisor must hand back"
     # f_demo_next is the next step's controller, so flags are computed from recorded facts
     for a, b in zip(ep.steps[:-1], ep.steps[1:]):
         assert a.f_demo_next == b.f_demo
@@ -45,8 +50,8 @@ def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reent
         if s.f_demo:
             np.testing.assert_allclose(s.action, np.clip(expert(s.obs), -1, 1), atol=1e-6)
         else:
-            np.testing.assert_array_equal(s.action, [1.0])
-        np.testing.assert_array_equal(s.agent_action, [1.0])
+            np.testing.assert_array_equal(s.action, s.agent_action)
+        np.testing.assert_allclose(s.agent_action, np.clip(agent.act(s.obs), -1, 1), atol=1e-6)
         assert s.label is not None
 
 

@@ -7,7 +7,7 @@ import pytest
 
 
 def reil(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "reil.cli.main", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "reil", *args], capture_output=True, text=True,
                           timeout=300, cwd=cwd)
 
 

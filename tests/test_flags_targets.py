@@ -55,6 +55,10 @@ def _batch(f_demo, terminated, r_task=None, obs_dim=4):
                  f_demo_next=jnp.asarray(next_flags(np.asarray(f_demo))))
 
 
+def noise(n, seed=0):
+    return jnp.asarray(np.random.default_rng(seed).standard_normal((n, 1)), jnp.float32)
+
+
 @pytest.fixture(scope="module")
 def learner_and_state():
     learner = Learner(make_config("reil", "cartpole", r_int=0.25), 4, 1)
@@ -63,14 +67,14 @@ def learner_and_state():
 
 def test_target_is_exactly_r_int_without_bootstrap_at_takeover(learner_and_state):
     learner, state = learner_and_state
-    y = np.asarray(learner.critic_targets(state, _batch(F_DEMO, TERMINATED), jax.random.PRNGKey(1)))
+    y = np.asarray(learner.critic_targets(state, _batch(F_DEMO, TERMINATED), noise(7)))
     assert y[1] == np.float32(0.25)  # exactly r_int: no gamma * Q' term at all
 
 
 def test_target_bootstraps_at_handback_and_cuts_at_task_end(learner_and_state):
     learner, state = learner_and_state
     b = _batch(F_DEMO, TERMINATED)
-    y = np.asarray(learner.critic_targets(state, b, jax.random.PRNGKey(1)))
+    y = np.asarray(learner.critic_targets(state, b, noise(7)))
     assert y[6] == np.float32(1.0)  # task end: R_task only
     # hand-back row 3 and ordinary rows bootstrap: y = 1 + gamma * min Q' (nonzero at init)
     for i in (0, 2, 3, 4, 5):
@@ -81,21 +85,21 @@ def test_time_limit_truncation_does_not_cut(learner_and_state):
     # a truncated last step is stored with terminated = 0 and f_demo_next = f_demo
     learner, state = learner_and_state
     f = np.zeros(3, np.float32)
-    y = np.asarray(learner.critic_targets(state, _batch(f, np.zeros(3, np.float32)), jax.random.PRNGKey(2)))
+    y = np.asarray(learner.critic_targets(state, _batch(f, np.zeros(3, np.float32)), noise(3)))
     assert abs(y[2] - 1.0) > 1e-4
 
 
 def test_target_matches_equation_with_explicit_next_q(learner_and_state):
     learner, state = learner_and_state
     b = _batch(F_DEMO, TERMINATED)
-    key = jax.random.PRNGKey(3)
+    eps = noise(7, seed=3)
     c = learner.config
-    noise = jnp.clip(c.target_noise * jax.random.normal(key, b.action.shape), -c.target_noise_clip, c.target_noise_clip)
-    a2 = jnp.clip(learner.pi(state.actor_target, b.next_obs) + noise, -1, 1)
+    smoothing = jnp.clip(c.target_noise * eps, -c.target_noise_clip, c.target_noise_clip)
+    a2 = jnp.clip(learner.pi(state.actor_target, b.next_obs) + smoothing, -1, 1)
     next_q = np.min(np.asarray(learner.q(state.critic_target, b.next_obs, a2)), axis=0)
     om_mix = np.array([0, 1, 0, 0, 0, 0, 1])
     r = np.array([1, 0.25, 1, 1, 1, 1, 1])
-    np.testing.assert_allclose(learner.critic_targets(state, b, key), r + c.gamma * (1 - om_mix) * next_q, rtol=1e-6)
+    np.testing.assert_allclose(learner.critic_targets(state, b, eps), r + c.gamma * (1 - om_mix) * next_q, rtol=1e-6)
 
 
 @pytest.mark.parametrize("r_int", [100.0, 250.0])

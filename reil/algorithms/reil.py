@@ -37,11 +37,13 @@ class LearnerState(NamedTuple):
 def actor_optimizer(c: ReILConfig) -> optax.GradientTransformation:
     # PyTorch Adam(weight_decay=...) adds the L2 gradient before the moments (coupled decay),
     # which is what the paper's "Decay" column was run with; AdamW would be a different method.
-    return optax.chain(optax.add_decayed_weights(c.actor_weight_decay), optax.adam(c.actor_lr))
+    # `optax.flatten`: one vector instead of a leaf per layer - the same maths in far fewer
+    # kernels, which is what the tiny networks' update time is made of on a CPU.
+    return optax.flatten(optax.chain(optax.add_decayed_weights(c.actor_weight_decay), optax.adam(c.actor_lr)))
 
 
 def critic_optimizer(c: ReILConfig) -> optax.GradientTransformation:
-    return optax.adam(c.critic_lr)
+    return optax.flatten(optax.adam(c.critic_lr))
 
 
 @dataclass(frozen=True)
@@ -86,27 +88,33 @@ class Learner:
         """Both critics: shape (2, batch)."""
         return jax.vmap(self.critic_net.apply, in_axes=(0, None, None))(critic_params, obs, action)
 
+    def q1(self, critic_params, obs, action):
+        """The first critic alone (the actor objective uses `Q_1`, as TD3 does)."""
+        return self.critic_net.apply(jax.tree.map(lambda x: x[0], critic_params), obs, action)
+
     @functools.partial(jax.jit, static_argnums=0)
     def act(self, actor_params, obs):
         """The deterministic policy, jitted, for the interaction loop."""
         return self.pi(actor_params, obs)
 
     # ---------------------------------------------------------------- losses
-    def critic_targets(self, state: LearnerState, batch: Batch, key):
-        """`y_t` of SPEC 2 for every row, with TD3's clipped target-policy smoothing."""
+    def critic_targets(self, state: LearnerState, batch: Batch, noise):
+        """`y_t` of SPEC 2 for every row, with TD3's clipped target-policy smoothing.
+
+        `noise` is standard normal with the shape of `batch.action`.
+        """
         c = self.config
         low, high = jnp.asarray(self.low), jnp.asarray(self.high)
-        noise = jnp.clip(c.target_noise * jax.random.normal(key, batch.action.shape),
-                         -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
+        noise = jnp.clip(c.target_noise * noise, -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
         next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise, low, high)
         next_q = jnp.min(self.q(state.critic_target, batch.next_obs, next_action), axis=0)
         flags = F.compute_flags(batch.f_demo, batch.f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
         rew = F.reward(batch.r_task, batch.f_demo, flags, kind=c.reward, r_int=c.r_int)
         return jax.lax.stop_gradient(F.critic_target(rew, flags, c.gamma, next_q))
 
-    def critic_loss(self, critic_params, state: LearnerState, batch: Batch, key):
+    def critic_loss(self, critic_params, state: LearnerState, batch: Batch, noise):
         """Both critics regress on the same target: `sum_i mean (Q_i(s, a) - y)^2`."""
-        y = self.critic_targets(state, batch, key)
+        y = self.critic_targets(state, batch, noise)
         q = self.q(critic_params, batch.obs, batch.action)
         loss = jnp.sum(jnp.mean((q - y[None]) ** 2, axis=1))
         return loss, {"losses/critic": loss, "values/q": jnp.mean(q), "values/target": jnp.mean(y)}
@@ -115,15 +123,15 @@ class Learner:
         """`-J(theta)` per minibatch row, averaged: `-alpha Q1(s, pi(s)) + w ||pi(s) - a||^2`."""
         c = self.config
         pi = self.pi(actor_params, batch.obs)
-        q_term = c.alpha * self.q(critic_params, batch.obs, pi)[0] if use_q else jnp.zeros(pi.shape[0])
+        q_term = c.alpha * self.q1(critic_params, batch.obs, pi) if use_q else jnp.zeros(pi.shape[0])
         w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros(pi.shape[0])
         bc_err = jnp.sum((pi - batch.action) ** 2, axis=-1)
         loss = jnp.mean(-q_term + w * bc_err)
         return loss, {"losses/actor": loss, "losses/bc": jnp.mean(w * bc_err), "actor_updated": jnp.ones(())}
 
     # ---------------------------------------------------------------- updates
-    def update_critic(self, state: LearnerState, batch: Batch, key):
-        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, key)
+    def update_critic(self, state: LearnerState, batch: Batch, noise):
+        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, noise)
         updates, opt = critic_optimizer(self.config).update(grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, updates)
         return state._replace(critic=critic, critic_opt=opt, step=state.step + 1), m
@@ -144,24 +152,34 @@ class Learner:
             state = state._replace(step=state.step + 1)
         return state, m
 
-    def update(self, state: LearnerState, buffer: ReplayBuffer, key):
-        """One learner update: a critic step, and the actor + targets every `policy_delay`-th.
-
-        Without a critic (BC-only variants) every update is an actor step.
-        """
+    def sample(self, buffer: ReplayBuffer, key, n_updates: int):
+        """The minibatches and target-policy noise of `n_updates` updates, drawn at once (one
+        gather and one RNG call per compiled call instead of one per update)."""
         c = self.config
-        supervisor_only = c.sample_from == "supervisor"
-        kc, kn, ka = jax.random.split(key, 3)
+        kb, kn = jax.random.split(key)
+        batches = buffer_sample(buffer, kb, (n_updates, c.batch_size), c.sample_from == "supervisor")
+        return batches, jax.random.normal(kn, (n_updates, c.batch_size, self.act_dim))
+
+    def update_on(self, state: LearnerState, batch: Batch, noise):
+        """One learner update on a given minibatch: a critic step, and the actor + targets after
+        every `policy_delay`-th critic step (TD3 uses one minibatch for both, as does the
+        reference). Without a critic (BC-only variants) every update is an actor step."""
+        c = self.config
         if not c.critic:
-            return self.update_actor(state, buffer_sample(buffer, ka, c.batch_size, supervisor_only))
-        state, cm = self.update_critic(state, buffer_sample(buffer, kc, c.batch_size, supervisor_only), kn)
+            return self.update_actor(state, batch)
+        state, cm = self.update_critic(state, batch, noise)
         state, am = jax.lax.cond(
             state.step % c.policy_delay == 0,
-            lambda st: self.update_actor(st, buffer_sample(buffer, ka, c.batch_size, supervisor_only)),
+            lambda st: self.update_actor(st, batch),
             lambda st: (st, self._actor_metrics_placeholder()),
             state,
         )
         return state, {**cm, **am}
+
+    def update(self, state: LearnerState, buffer: ReplayBuffer, key):
+        """One learner update with its own minibatch from `buffer`."""
+        batches, noise = self.sample(buffer, key, 1)
+        return self.update_on(state, jax.tree.map(lambda x: x[0], batches), noise[0])
 
     def _actor_metrics_placeholder(self) -> dict:
         # zeros, not NaN: a NaN here would look like a diverged loss to the NaN guard
@@ -171,15 +189,30 @@ class Learner:
     def train(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
         """`n_updates` learner updates in one compiled call (`lax.scan`).
 
-        Returns the new state and the metrics of the last update that moved the actor.
+        When `n_updates` is a multiple of `policy_delay` (U/S = 50, U/P = 2) the scan runs over
+        blocks of `policy_delay` critic steps followed by one actor step - the same schedule as
+        `update_on`'s counter whenever calls start aligned, which they do when every call is such
+        a multiple, without a branch per update. Returns the new state and the metrics of the
+        last update (actor metrics of the last update that moved the actor).
         """
         if n_updates <= 0:
             return state, self.zero_metrics()
+        c = self.config
+        batches, noise = self.sample(buffer, key, n_updates)
+        d = c.policy_delay
+        if c.critic and n_updates % d == 0:
+            blocks = jax.tree.map(lambda x: x.reshape((n_updates // d, d) + x.shape[1:]), (batches, noise))
 
-        def body(st, k):
-            return self.update(st, buffer, k)
+            def block(st, xs):
+                bs, ns = xs
+                for i in range(d):
+                    st, cm = self.update_critic(st, jax.tree.map(lambda x: x[i], bs), ns[i])
+                st, am = self.update_actor(st, jax.tree.map(lambda x: x[d - 1], bs))
+                return st, {**cm, **am}
 
-        state, metrics = jax.lax.scan(body, state, jax.random.split(key, n_updates))
+            state, metrics = jax.lax.scan(block, state, blocks)
+        else:
+            state, metrics = jax.lax.scan(lambda st, xs: self.update_on(st, *xs), state, (batches, noise))
         return state, _last_update(metrics)
 
     @functools.partial(jax.jit, static_argnums=(0, 4))

@@ -2,8 +2,9 @@
 `add_arguments(parser)` and `run(args) -> dict`; the result is printed as one JSON object."""
 from __future__ import annotations
 
-import importlib
 import json
+
+from reil.cli.main import import_optional
 
 BENCHES = {
     "throughput": "reil.bench.throughput",
@@ -19,11 +20,8 @@ def add_parser(sub) -> None:
     bsub = p.add_subparsers(dest="bench", metavar="NAME")
     bsub.required = True
     for name, module in BENCHES.items():
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            if e.name != module:
-                raise
+        mod = import_optional(module)
+        if mod is None:
             continue
         bp = bsub.add_parser(name, help=(mod.__doc__ or "").strip().splitlines()[0] if mod.__doc__ else None)
         mod.add_arguments(bp)

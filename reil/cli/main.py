@@ -26,18 +26,25 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
 
+def import_optional(module: str):
+    """The module, or None where it is not part of this installation (a missing dependency of
+    a present module still raises)."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name != module:
+            raise
+        return None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="reil", description="Train an agent by correcting it (ReIL).")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, module in COMMANDS.items():
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            if e.name != module:
-                raise
-            continue
-        mod.add_parser(sub)
+    for module in COMMANDS.values():
+        mod = import_optional(module)
+        if mod is not None:
+            mod.add_parser(sub)
     return p
 
 
@@ -55,4 +62,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run through the package module, so UserError is the class the commands raise
+    from reil.cli.main import main as _main
+
+    sys.exit(_main())

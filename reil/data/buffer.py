@@ -60,17 +60,19 @@ def buffer_add(buf: ReplayBuffer, row: Batch) -> ReplayBuffer:
     return ReplayBuffer(data, jnp.minimum(buf.size + 1, cap), (buf.ptr + 1) % cap, demo_idx, demo_size, demo_ptr)
 
 
-def buffer_sample(buf: ReplayBuffer, key: jax.Array, batch_size: int, supervisor_only: bool = False) -> Batch:
-    """Uniform minibatch over all rows, or over supervisor rows only.
+def buffer_sample(buf: ReplayBuffer, key: jax.Array, batch_size, supervisor_only: bool = False) -> Batch:
+    """Uniform minibatch over all rows, or over supervisor rows only. `batch_size` may be a
+    shape, e.g. `(n_updates, batch)` to draw every minibatch of a call in one gather.
 
     A supervisor-row index can go stale once the ring overwrites its row; the learner weights
     BC by the sampled row's own `f_demo`, so a stale agent row then counts zero.
     """
+    shape = (batch_size,) if isinstance(batch_size, int) else tuple(batch_size)
     if supervisor_only:
-        j = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.demo_size, 1))
+        j = jax.random.randint(key, shape, 0, jnp.maximum(buf.demo_size, 1))
         idx = buf.demo_idx[j]
     else:
-        idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
+        idx = jax.random.randint(key, shape, 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda a: a[idx], buf.data)
 
 

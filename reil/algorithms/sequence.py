@@ -1,0 +1,417 @@
+"""ReIL on sequences: TD3 + weighted BC + task-termination BCE with MimeticSNAIL actor and critics.
+
+A training sample is one (demonstration, episode) pair packed into a fixed-length sequence
+(`SeqBatch`): frames `[0, demo_len)` are the demonstration, `[demo_len, demo_len + ep_len)` the
+episode's transitions, frame `demo_len + ep_len` the observation after the last transition (read
+only to bootstrap after a time-limit truncation), the rest padding. Padding sits at the end, so
+the causal model never sees it from a real frame. Losses average over the episode's frames only.
+
+Per episode frame, from `reil.algorithms.flags` (SPEC 2): `f_demo_next` is `f_demo` shifted by
+one within the episode (equal to `f_demo` on the last frame), then `Omega_*`, the reward and
+`y_t = R_t + gamma (1 - Omega_mix_t) min_i Q'_i(s_{t+1}, pi'(s_{t+1}) + noise)`, where the
+`t+1` values are the next frame of the same full-sequence target pass.
+
+Same structure as `reil.algorithms.reil`: pure functions over `LearnerState`, the same
+optimisers, TD3 blocks (`policy_delay` critic updates then one actor update and Polyak), and
+training in fixed-size jitted chunks so the between-episode schedule never recompiles.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from reil.algorithms import flags as F
+from reil.algorithms.config import ReILConfig
+from reil.algorithms.reil import LearnerState, actor_optimizer, critic_optimizer
+from reil.models.snail import Inputs, MimeticSNAIL, init_cache
+
+# `f_demo_{t-1}` on the first frame of a segment, where no previous frame exists: a
+# demonstration is supervisor data throughout; an episode starts under the agent's control.
+DEMO_START_F_DEMO_PREV = 1.0
+EPISODE_START_F_DEMO_PREV = 0.0
+
+
+class SeqBatch(NamedTuple):
+    """Packed (demonstration, episode) sequences, `(B, T, ...)` per frame plus lengths `(B,)`."""
+
+    obs: jax.Array
+    action: jax.Array  # executed action (the supervisor's where f_demo = 1)
+    r_task: jax.Array
+    terminated: jax.Array
+    f_demo: jax.Array
+    f_s: jax.Array  # supervisor's task-termination signal, the target of f_tf
+    demo_len: jax.Array
+    ep_len: jax.Array
+
+
+class FrameTargets(NamedTuple):
+    f_demo_next: jax.Array
+    flags: F.Flags
+    reward: jax.Array
+    ep_mask: jax.Array
+
+
+# ---------------------------------------------------------------------- per-frame bookkeeping
+def segment_masks(demo_len, ep_len, seq_len: int):
+    """`(demo_mask, ep_mask)`, float `(B, T)`: the demonstration frames and the episode's transitions."""
+    i = jnp.arange(seq_len)[None]
+    d, e = jnp.asarray(demo_len)[:, None], jnp.asarray(ep_len)[:, None]
+    return (i < d).astype(jnp.float32), ((i >= d) & (i < d + e)).astype(jnp.float32)
+
+
+def time_index(demo_len, seq_len: int):
+    """`[1..T_demo, 1..]`: restarts at 1 on the episode's first frame (and runs on into padding)."""
+    i = jnp.arange(seq_len)[None]
+    d = jnp.asarray(demo_len)[:, None]
+    return jnp.where(i < d, i + 1, i - d + 1).astype(jnp.float32)
+
+
+def previous_in_segment(x, demo_len, demo_start, episode_start):
+    """`x_{t-1}` within each segment; the first frame of the demo / episode gets the start value."""
+    seq_len = x.shape[1]
+    i = jnp.arange(seq_len)[None]
+    d = jnp.asarray(demo_len)[:, None]
+    prev = jnp.concatenate([jnp.zeros_like(x[:, :1]), x[:, :-1]], axis=1)
+    extra = (1,) * (x.ndim - 2)
+    is_demo_start = ((i == 0) & (d > 0)).reshape(-1, seq_len, *extra)
+    is_ep_start = (i == d).reshape(-1, seq_len, *extra)
+    prev = jnp.where(is_demo_start, demo_start, prev)
+    return jnp.where(is_ep_start, episode_start, prev)
+
+
+def model_inputs(batch: SeqBatch, prev_action: bool) -> Inputs:
+    """The model's per-frame inputs for a packed batch (no critic query action)."""
+    f_prev = previous_in_segment(batch.f_demo, batch.demo_len, DEMO_START_F_DEMO_PREV, EPISODE_START_F_DEMO_PREV)
+    a_prev = previous_in_segment(batch.action, batch.demo_len, 0.0, 0.0) if prev_action else None
+    return Inputs(obs=batch.obs, f_demo_prev=f_prev, t=time_index(batch.demo_len, batch.f_demo.shape[1]),
+                  prev_action=a_prev)
+
+
+def frame_targets(batch: SeqBatch, c: ReILConfig) -> FrameTargets:
+    """Flags and reward per frame (meaningful on episode frames; `ep_mask` says which)."""
+    f_demo = batch.f_demo
+    seq_len = f_demo.shape[1]
+    _, ep_mask = segment_masks(batch.demo_len, batch.ep_len, seq_len)
+    last = jnp.arange(seq_len)[None] == (batch.demo_len + batch.ep_len - 1)[:, None]
+    shifted = jnp.concatenate([f_demo[:, 1:], f_demo[:, -1:]], axis=1)
+    f_demo_next = jnp.where(last, f_demo, shifted)
+    flags = F.compute_flags(f_demo, f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
+    rew = F.reward(batch.r_task, f_demo, flags, kind=c.reward, r_int=c.r_int)
+    return FrameTargets(f_demo_next, flags, rew, ep_mask)
+
+
+def masked_mean(x, mask):
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def epoch_updates(n_episodes: int, c: ReILConfig) -> int:
+    """Critic updates after an episode: `epochs_per_episode` passes over the stored episodes.
+
+    One pass is `ceil(n_episodes / batch_size)` minibatches of whole sequences (SPEC 4: 10
+    epochs per episode), so the work after each episode grows with the memory.
+    """
+    if n_episodes <= 0 or c.epochs_per_episode <= 0:
+        return 0
+    return c.epochs_per_episode * math.ceil(n_episodes / c.batch_size)
+
+
+# ---------------------------------------------------------------------- memory of sequences
+class SequenceMemory(NamedTuple):
+    data: SeqBatch  # leading dimension `capacity`
+    size: jax.Array
+    ptr: jax.Array
+
+
+def sequence_memory_init(capacity: int, seq_len: int, obs_shape: tuple, act_dim: int,
+                         obs_dtype=jnp.float32) -> SequenceMemory:
+    f, z = jnp.float32, jnp.zeros((), jnp.int32)
+    data = SeqBatch(
+        obs=jnp.zeros((capacity, seq_len) + tuple(obs_shape), obs_dtype),
+        action=jnp.zeros((capacity, seq_len, act_dim), f), r_task=jnp.zeros((capacity, seq_len), f),
+        terminated=jnp.zeros((capacity, seq_len), f), f_demo=jnp.zeros((capacity, seq_len), f),
+        f_s=jnp.zeros((capacity, seq_len), f), demo_len=jnp.zeros((capacity,), jnp.int32),
+        ep_len=jnp.zeros((capacity,), jnp.int32),
+    )
+    return SequenceMemory(data, z, z)
+
+
+@jax.jit
+def sequence_memory_add(mem: SequenceMemory, seq: SeqBatch) -> SequenceMemory:
+    """Store one packed sequence (fields without the batch dimension); a ring when full."""
+    cap = mem.data.ep_len.shape[0]
+    data = jax.tree.map(lambda a, x: a.at[mem.ptr].set(jnp.asarray(x, a.dtype)), mem.data, seq)
+    return SequenceMemory(data, jnp.minimum(mem.size + 1, cap), (mem.ptr + 1) % cap)
+
+
+def sequence_memory_sample(mem: SequenceMemory, key, batch_size: int) -> SeqBatch:
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(mem.size, 1))
+    return jax.tree.map(lambda a: a[idx], mem.data)
+
+
+def pack_sequence(demo: dict | None, episode: dict, seq_len: int) -> SeqBatch:
+    """Pack a demonstration and an episode (NumPy dicts) into one fixed-length `SeqBatch` row.
+
+    `demo`: `obs (Td, ...)`, `action (Td, A)`, optional `f_demo (Td,)` (default 1) and `f_s`.
+    `episode`: `obs` of `T` or `T + 1` frames (the extra one: the observation after the last
+    transition), `action (T, A)`, `r_task`, `terminated`, `f_demo`, optional `f_s` (default 0).
+    """
+    ep_len = len(episode["action"])
+    demo_len = 0 if demo is None else len(demo["action"])
+    if demo_len + ep_len + 1 > seq_len:
+        raise ValueError(f"seq_len={seq_len} < demo {demo_len} + episode {ep_len} + 1 bootstrap frame")
+    obs_ep = np.asarray(episode["obs"])
+    obs = np.zeros((seq_len,) + obs_ep.shape[1:], obs_ep.dtype)
+    act = np.zeros((seq_len, np.asarray(episode["action"]).shape[-1]), np.float32)
+    r_task, term, f_demo, f_s = (np.zeros(seq_len, np.float32) for _ in range(4))
+    if demo_len:
+        obs[:demo_len] = demo["obs"]
+        act[:demo_len] = demo["action"]
+        f_demo[:demo_len] = demo.get("f_demo", 1.0)
+        f_s[:demo_len] = demo.get("f_s", 0.0)
+    e = slice(demo_len, demo_len + ep_len)
+    obs[demo_len:demo_len + len(obs_ep)] = obs_ep
+    act[e] = episode["action"]
+    r_task[e] = episode["r_task"]
+    term[e] = episode["terminated"]
+    f_demo[e] = episode["f_demo"]
+    f_s[e] = episode.get("f_s", 0.0)
+    return SeqBatch(obs, act, r_task, term, f_demo, f_s, np.int32(demo_len), np.int32(ep_len))
+
+
+def stack_sequences(seqs: list[SeqBatch]) -> SeqBatch:
+    return SeqBatch(*(np.stack(x) for x in zip(*seqs)))
+
+
+# ---------------------------------------------------------------------- the learner
+@dataclass(frozen=True)
+class SequenceLearner:
+    """Static description of a sequence learner (hashable: the `self` of jitted methods)."""
+
+    config: ReILConfig
+    obs_shape: tuple[int, ...]
+    act_dim: int = 2
+    low: tuple[float, ...] = (-0.1, -0.4)
+    high: tuple[float, ...] = (0.1, 0.4)
+    latent: int = 100
+    tc_length: int = 75
+    tc_filters: int = 30
+    prev_action: bool = False
+    critic_hidden: int = 100
+    tf_weight: float = 1.0
+    """Weight of the f_tf binary cross-entropy in the actor objective (the paper adds it unweighted)."""
+    chunk_blocks: int = 8
+    """TD3 blocks per jitted training call; the epoch schedule runs whole chunks."""
+
+    def _net(self, head: str) -> MimeticSNAIL:
+        return MimeticSNAIL(
+            head=head, act_dim=self.act_dim, low=tuple(self.low), high=tuple(self.high),
+            encoder="cnn" if len(self.obs_shape) == 3 else "mlp", latent=self.latent,
+            prev_action=self.prev_action, tc_length=self.tc_length, tc_filters=self.tc_filters,
+            critic_hidden=self.critic_hidden,
+        )
+
+    @property
+    def actor_net(self) -> MimeticSNAIL:
+        return self._net("actor")
+
+    @property
+    def critic_net(self) -> MimeticSNAIL:
+        return self._net("critic")
+
+    # ---------------------------------------------------------------- initialisation
+    def init(self, key) -> LearnerState:
+        ka, kc1, kc2 = jax.random.split(key, 3)
+        n = 2  # parameter shapes do not depend on the sequence length
+        inp = Inputs(obs=jnp.zeros((1, n) + tuple(self.obs_shape), jnp.float32), f_demo_prev=jnp.zeros((1, n)),
+                     t=jnp.ones((1, n)),
+                     prev_action=jnp.zeros((1, n, self.act_dim)) if self.prev_action else None)
+        actor = self.actor_net.init(ka, inp)
+        cinp = inp._replace(action=jnp.zeros((1, n, self.act_dim)))
+        critic = jax.tree.map(lambda a, b: jnp.stack([a, b]),
+                              self.critic_net.init(kc1, cinp), self.critic_net.init(kc2, cinp))
+        return LearnerState(
+            actor=actor, critic=critic, actor_target=actor, critic_target=critic,
+            actor_opt=actor_optimizer(self.config).init(actor),
+            critic_opt=critic_optimizer(self.config).init(critic),
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    # ---------------------------------------------------------------- networks
+    def pi(self, actor_params, inp: Inputs):
+        """`(a, f_tf_logit)` per frame."""
+        return self.actor_net.apply(actor_params, inp)
+
+    def q(self, critic_params, inp: Inputs, action):
+        """Both critics per frame: `(2, B, T)`."""
+        inp = inp._replace(action=action)
+        # A Python loop, not vmap: vmap over conv kernels becomes a grouped convolution, about
+        # twice as slow on CPU (reil bench model).
+        return jnp.stack([self.critic_net.apply(jax.tree.map(lambda p: p[i], critic_params), inp) for i in range(2)])
+
+    # ---------------------------------------------------------------- losses
+    def critic_targets(self, state: LearnerState, batch: SeqBatch, key):
+        """Per-frame TD targets `y (B, T)` (valid on `ep_mask`) and the frame targets they came from."""
+        c = self.config
+        inp = model_inputs(batch, self.prev_action)
+        low, high = jnp.asarray(self.low), jnp.asarray(self.high)
+        a_next, _ = self.pi(state.actor_target, inp)
+        noise = jnp.clip(c.target_noise * jax.random.normal(key, a_next.shape),
+                         -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
+        q_next = jnp.min(self.q(state.critic_target, inp, jnp.clip(a_next + noise, low, high)), axis=0)
+        # Frame t bootstraps from frame t+1 of the same pass; the last column is never an episode frame.
+        next_q = jnp.concatenate([q_next[:, 1:], jnp.zeros_like(q_next[:, :1])], axis=1)
+        ft = frame_targets(batch, c)
+        return jax.lax.stop_gradient(F.critic_target(ft.reward, ft.flags, c.gamma, next_q)), ft
+
+    def critic_loss(self, critic_params, state: LearnerState, batch: SeqBatch, key):
+        y, ft = self.critic_targets(state, batch, key)
+        inp = model_inputs(batch, self.prev_action)
+        q = self.q(critic_params, inp, batch.action)
+        loss = sum(masked_mean((q[i] - y) ** 2, ft.ep_mask) for i in range(2))
+        return loss, {"losses/critic": loss, "values/q": masked_mean(q[0], ft.ep_mask),
+                      "values/target": masked_mean(y, ft.ep_mask)}
+
+    def actor_loss(self, actor_params, critic_params, batch: SeqBatch, use_q: bool):
+        """`-J(theta)` plus the f_tf BCE, averaged over the episode's frames."""
+        c = self.config
+        inp = model_inputs(batch, self.prev_action)
+        a, tf_logit = self.pi(actor_params, inp)
+        _, mask = segment_masks(batch.demo_len, batch.ep_len, batch.f_demo.shape[1])
+        if c.sample_from == "supervisor":
+            mask = mask * batch.f_demo  # HG-DAgger learns from supervisor frames only
+        q_term = c.alpha * self.q(critic_params, inp, a)[0] if use_q else jnp.zeros_like(batch.f_demo)
+        w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros_like(batch.f_demo)
+        bc_err = jnp.sum((a - batch.action) ** 2, axis=-1)
+        tf_bce = optax.sigmoid_binary_cross_entropy(tf_logit, batch.f_s)
+        loss = masked_mean(-q_term + w * bc_err + self.tf_weight * tf_bce, mask)
+        return loss, {"losses/actor": loss, "losses/bc": masked_mean(w * bc_err, mask),
+                      "losses/tf": masked_mean(tf_bce, mask)}
+
+    # ---------------------------------------------------------------- updates
+    def update_critic(self, state: LearnerState, batch: SeqBatch, key):
+        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, key)
+        updates, opt = critic_optimizer(self.config).update(grads, state.critic_opt, state.critic)
+        return state._replace(critic=optax.apply_updates(state.critic, updates), critic_opt=opt,
+                              step=state.step + 1), m
+
+    def update_actor(self, state: LearnerState, batch: SeqBatch, use_q: bool = True):
+        """Actor step plus Polyak averaging of every target network."""
+        c = self.config
+        grads, m = jax.grad(self.actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
+        updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+        polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
+        state = state._replace(
+            actor=actor, actor_opt=opt,
+            actor_target=jax.tree.map(polyak, state.actor_target, actor),
+            critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
+        )
+        if not c.critic:
+            state = state._replace(step=state.step + 1)
+        return state, m
+
+    def train_block(self, state: LearnerState, memory: SequenceMemory, key):
+        """`policy_delay` critic updates then one delayed actor update (one actor update without a critic)."""
+        c = self.config
+        metrics = {}
+        if c.critic:
+            for _ in range(c.policy_delay):
+                key, kb, kn = jax.random.split(key, 3)
+                state, metrics = self.update_critic(state, sequence_memory_sample(memory, kb, c.batch_size), kn)
+        key, kb = jax.random.split(key)
+        state, am = self.update_actor(state, sequence_memory_sample(memory, kb, c.batch_size))
+        return state, {**metrics, **am}
+
+    @property
+    def updates_per_block(self) -> int:
+        return self.config.policy_delay if self.config.critic else 1
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def train_chunk(self, state: LearnerState, memory: SequenceMemory, key):
+        """`chunk_blocks` TD3 blocks in one compiled call; metrics of the last block."""
+        state, metrics = jax.lax.scan(lambda st, k: self.train_block(st, memory, k), state,
+                                      jax.random.split(key, self.chunk_blocks))
+        return state, jax.tree.map(lambda x: x[-1], metrics)
+
+    def n_chunks(self, n_updates: int) -> int:
+        """Chunks that cover `n_updates` learner updates (rounded up to whole chunks)."""
+        return math.ceil(max(n_updates, 0) / (self.chunk_blocks * self.updates_per_block))
+
+    def train_epochs(self, state: LearnerState, memory: SequenceMemory, key, n_episodes: int):
+        """The between-episode schedule of SPEC 4: `epoch_updates(n_episodes)` updates, in chunks."""
+        metrics = None
+        n = self.n_chunks(epoch_updates(n_episodes, self.config))
+        for k in jax.random.split(key, n) if n else ():
+            state, metrics = self.train_chunk(state, memory, k)
+        return state, metrics
+
+    def policy(self, state: LearnerState, capacity: int = 256) -> "SequencePolicy":
+        return SequencePolicy(self.actor_net, state.actor, capacity)
+
+
+# ---------------------------------------------------------------------- acting
+@functools.lru_cache(maxsize=None)
+def _jitted_step(model: MimeticSNAIL):
+    return jax.jit(lambda p, i, c: model.apply(p, i, c, method=MimeticSNAIL.step))
+
+
+class SequencePolicy:
+    """The acting policy for the control loop: `reset(demo)` then `act(obs, f_demo_prev)` per step.
+
+    One jitted cached step per control tick; `reset` feeds the demonstration through the same step
+    (time index 1..T_demo) so the cache equals the full pass over `[demo, episode]`.
+    """
+
+    def __init__(self, model: MimeticSNAIL, params, capacity: int = 256):
+        self.model, self.params, self.capacity = model, params, capacity
+        self._step = _jitted_step(model)
+        self.reset(None)
+
+    def _feed(self, obs, f_demo_prev, prev_action, t):
+        if self.n_frames >= self.capacity:
+            raise RuntimeError(f"context capacity {self.capacity} frames exceeded; make the policy with a larger one")
+        inp = Inputs(obs=jnp.asarray(obs)[None], f_demo_prev=jnp.asarray([f_demo_prev], jnp.float32),
+                     t=jnp.asarray([t], jnp.float32),
+                     prev_action=jnp.asarray(prev_action, jnp.float32)[None] if self.model.prev_action else None)
+        out, self.cache = self._step(self.params, inp, self.cache)
+        self.n_frames += 1
+        return out
+
+    def reset(self, demo: dict | None = None) -> None:
+        """Start an episode conditioned on `demo` (`obs`, `action`, optional `f_demo`), or on none."""
+        self.cache = init_cache(self.model, 1, self.capacity)
+        self.n_frames, self.t = 0, 0
+        zero = np.zeros(self.model.act_dim, np.float32)
+        self.last_action = zero
+        if demo is None:
+            return
+        f_demo = np.broadcast_to(np.asarray(demo.get("f_demo", 1.0), np.float32), (len(demo["action"]),))
+        for i in range(len(demo["action"])):
+            f_prev = DEMO_START_F_DEMO_PREV if i == 0 else f_demo[i - 1]
+            a_prev = zero if i == 0 else demo["action"][i - 1]
+            self._feed(demo["obs"][i], f_prev, a_prev, i + 1)
+
+    def act(self, obs, f_demo_prev: float, prev_action=None):
+        """The agent's action for this frame and `P(f_tf)`; `prev_action` is the executed `a_{t-1}`
+        (defaults to this policy's previous output; only read by models with `prev_action`)."""
+        self.t += 1
+        if self.t == 1:
+            f_demo_prev, prev_action = EPISODE_START_F_DEMO_PREV, np.zeros(self.model.act_dim, np.float32)
+        a_prev = self.last_action if prev_action is None else prev_action
+        a, tf_logit = self._feed(obs, f_demo_prev, a_prev, self.t)
+        a = np.asarray(a[0])
+        self.last_action = a
+        return a, float(jax.nn.sigmoid(tf_logit[0]))
+
+
+__all__ = ["SeqBatch", "SequenceMemory", "SequenceLearner", "SequencePolicy", "FrameTargets", "segment_masks",
+           "time_index", "previous_in_segment", "model_inputs", "frame_targets", "epoch_updates",
+           "sequence_memory_init", "sequence_memory_add", "sequence_memory_sample", "pack_sequence",
+           "stack_sequences", "masked_mean"]

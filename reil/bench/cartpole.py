@@ -1,0 +1,253 @@
+"""CartPole table of the paper (SPEC 3): every algorithm x seed, seeds vectorised in one process.
+
+`reil bench cartpole [--seeds 20] [--algos reil,reil-only-rl,hg-dagger,iarl] [--out DIR]
+[--budget 50000]` runs the online protocol of `reil train cartpole` for all seeds of an algorithm
+at once (`reil.bench.vector`: `vmap` over seeds, `lax.scan` over environment steps and over the
+U/S updates), in chunks of `--chunk` steps, until every run has succeeded or used its budget.
+It writes `results.json`, `table.md` and `supervised_vs_performance.png` to `--out`
+(`reil.bench.report`) and prints a compact summary.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+DEFAULT_ALGOS = ("reil", "reil-only-rl", "hg-dagger", "iarl")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per algorithm")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
+    p.add_argument("--out", default="docs/results/cartpole", help="output directory")
+    p.add_argument("--budget", type=int, default=50_000, help="environment steps before a run counts as failed")
+    p.add_argument("--chunk", type=int, default=500, help="environment steps per compiled call (progress, early stop)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field for every algorithm")
+    p.add_argument("--per-seed-step", action="store_true",
+                   help="batch the learner's update counter per seed (slower; for measurement)")
+    p.add_argument("--success-len", type=int, default=3000,
+                   help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
+    p.add_argument("--no-compact", action="store_true",
+                   help="keep finished runs in the batch to the end (default: shrink the batch as runs finish)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
+                  success_len: int = 3000):
+    from reil.algorithms.config import make_config
+    from reil.algorithms.reil import Learner
+    from reil.bench.vector import ExpertSpec, Protocol
+    from reil.models.policy import load_policy
+    from reil.supervisors.cartpole import expert_path
+
+    config = make_config(algo, "cartpole", **(overrides or {}))
+    if config.pretrain_demo_steps or config.pretrain_updates:
+        raise ValueError(f"{algo}: BC pre-training is not part of the vectorised benchmark; use `reil train`")
+    if config.epochs_per_episode:
+        raise ValueError(f"{algo}: updates between episodes (epochs_per_episode) are not part of this benchmark")
+    if budget < 1:
+        raise ValueError(f"budget must be >= 1 environment step, got {budget}")
+    params, meta, _ = load_policy(expert_path())
+    learner = Learner(config, obs_dim=4, act_dim=1, low=(-1.0,), high=(1.0,))
+    if success_len < 1:
+        raise ValueError(f"success_len must be >= 1, got {success_len}")
+    return Protocol(learner, ExpertSpec.from_meta(meta), budget, success_len=success_len,
+                    shared_step=shared_step), params
+
+
+def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
+             shared_step: bool = True, success_len: int = 3000, compact: bool = True, progress=None,
+             keep_state: bool = False) -> dict:
+    """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
+    timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
+    from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
+                                   reset_table, run_chunk)
+    from reil.metrics.episode import cartpole_success
+
+    seeds = [int(s) for s in seeds]
+    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len)
+    chunk = max(1, min(chunk, budget))
+    n_chunks = -(-budget // chunk)
+    t0 = time.perf_counter()
+    noise = noise_tables(p, seeds, n_chunks * chunk)
+    resets = jax.numpy.asarray(reset_table(seeds, default_reset_count(budget)))
+    base_keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
+    expert_params = jax.tree.map(jax.numpy.asarray, expert_params)
+    run = init_runs(p, seeds)
+    t_setup = time.perf_counter() - t0
+
+    # `idx`: the original seed positions in the current batch. Between chunks, once at most half
+    # the batch is still running, the batch shrinks to the next power of two that holds the live
+    # runs (finished runs leave with their frozen state): per-seed cost is compute-bound, so a
+    # straggler no longer pays for the finished ones. One compile per batch size.
+    idx = np.arange(len(seeds))
+    compiled, t_compile = {}, 0.0
+    left: dict = {}  # seed position -> final RunState (NumPy) of runs taken out of the batch
+
+    def args(i):
+        g0 = i * chunk
+        return (jax.numpy.arange(g0, g0 + chunk, dtype=jax.numpy.int32),
+                jax.numpy.asarray(noise[g0:g0 + chunk][:, idx]), resets[idx], base_keys[idx], expert_params)
+
+    chunk_logs, finish_time = [], np.full(len(seeds), np.nan)
+    t0 = time.perf_counter()
+    for i in range(n_chunks):
+        if len(idx) not in compiled:
+            tc = time.perf_counter()
+            compiled[len(idx)] = run_chunk.lower(p, run, *args(i)).compile()
+            t_compile += time.perf_counter() - tc
+        run, log = compiled[len(idx)](run, *args(i))
+        chunk_logs.append((idx, jax.tree.map(np.asarray, log)))
+        done = np.asarray(run.env.done)
+        now = time.perf_counter() - t0 - t_compile
+        finish_time[idx[np.isnan(finish_time[idx]) & done]] = now
+        if progress is not None:
+            progress(algo, min((i + 1) * chunk, budget), int(np.sum(~np.isnan(finish_time))), len(seeds))
+        if done.all():
+            break
+        target = 1 << int(np.ceil(np.log2((~done).sum())))
+        if compact and target < len(idx):
+            keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)[:target - int((~done).sum())]])
+            for j in np.setdiff1d(np.arange(len(idx)), keep):
+                left[int(idx[j])] = _row(run, j)
+            run = _take(run, keep)
+            idx = idx[keep]
+    for j, k in enumerate(idx):
+        left[int(k)] = _row(run, j)
+    run = jax.tree.map(lambda *xs: np.stack(xs), *[left[k] for k in range(len(seeds))])
+    t_run = time.perf_counter() - t0 - t_compile
+    env = jax.tree.map(np.asarray, run.env)
+    if env.reset_overflow.any():
+        raise RuntimeError(f"{algo}: more episodes than precomputed reset states; raise default_reset_count")
+    if not env.finite.all():
+        bad = [s for s, f in zip(seeds, env.finite) if not f]
+        raise RuntimeError(f"{algo}: a loss became NaN/inf in seed(s) {bad}")
+    n_steps = sum(lg.active.shape[0] for _, lg in chunk_logs)
+    log = StepLog(np.zeros((n_steps, len(seeds)), bool), np.zeros((n_steps, len(seeds)), np.int8),
+                  np.zeros((n_steps, len(seeds)), bool))
+    row = 0
+    for ix, lg in chunk_logs:
+        for full, part in zip(log, lg):
+            full[row:row + part.shape[0], ix] = part
+        row += lg.active.shape[0]
+    eps = episodes_from_logs(log)
+    runs = []
+    for i, s in enumerate(seeds):
+        e = eps[i]
+        # the per-step record and the carry are two views of the same run: they must agree
+        assert sum(e["lengths"]) == int(env.env_steps[i]) and sum(e["supervised"]) == int(env.supervised_steps[i])
+        assert len(e["lengths"]) == int(env.episode[i])
+        assert any(cartpole_success(f, p.success_len) for f in e["f_demo"]) == bool(env.success[i])
+        runs.append({"algo": algo, "seed": s, "success": bool(env.success[i]),
+                     "supervised_steps": int(env.supervised_steps[i]), "env_steps": int(env.env_steps[i]),
+                     "episodes": int(env.episode[i]), "wall_time_s": round(float(finish_time[i]), 3),
+                     "episode_lengths": e["lengths"], "episode_supervised_steps": e["supervised"]})
+    out = {"algo": algo, "runs": runs, "setup_s": round(t_setup, 3), "compile_s": round(t_compile, 3),
+           "run_s": round(t_run, 3), "steps_run": int(min(len(chunk_logs) * chunk, budget)), "seeds": len(seeds),
+           "batch_sizes": sorted(compiled, reverse=True),
+           "config": p.config.to_dict(), "shared_step": shared_step}
+    if keep_state:
+        if shared_step:
+            run = run._replace(learner=run.learner._replace(step=jax.numpy.asarray(own_steps(p, env.env_steps))))
+        out["state"], out["log"] = run, log
+    return out
+
+
+def _row(run, j):
+    """One run's state as NumPy (a shared scalar `learner.step` is copied as it is)."""
+    return jax.tree.map(lambda x: np.asarray(x)[j] if np.ndim(x) > 0 else np.asarray(x), run)
+
+
+def _take(run, keep):
+    """Rows `keep` of every per-seed array (a shared scalar `learner.step` stays as it is)."""
+    sel = jax.numpy.asarray(keep)
+    return jax.tree.map(lambda x: x[sel] if x.ndim > 0 else x, run)
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
+            "cpu_count": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()]}
+
+
+def run(args) -> dict:
+    from reil.bench import report
+    from reil.cli.common import parse_overrides
+
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    if not algos:
+        raise ValueError("--algos is empty")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    overrides = parse_overrides(args.set)
+    for a in algos:  # validate every name before the first long run
+        make_protocol(a, args.budget, overrides, success_len=args.success_len)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.perf_counter()
+    results = []
+    with _progress(not args.no_progress, args.budget, algos) as progress:
+        for a in algos:
+            results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
+                                    shared_step=not args.per_seed_step, success_len=args.success_len,
+                                    compact=not args.no_compact,
+                                    progress=progress))
+    wall = time.perf_counter() - t0
+    meta = {"command": "reil bench cartpole " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["bench", "cartpole"]
+                                                          else sys.argv[1:]),
+            "argv": sys.argv, "machine": _machine(), "wall_time_s": round(wall, 3), "budget": args.budget,
+            "seeds": seeds, "algos": algos, "overrides": overrides, "chunk": args.chunk,
+            "shared_step": not args.per_seed_step, "success_len": args.success_len, "compact": not args.no_compact,
+            "per_algo": {r["algo"]: {k: r[k] for k in ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config")}
+                         for r in results}}
+    runs = [r for res in results for r in res["runs"]]
+    files = report.write_all(out, runs, meta)
+    summary = report.summary(runs)
+    return {"out": str(out), "wall_time_s": round(wall, 3), "budget": args.budget, "seeds": len(seeds),
+            "algos": {a: {k: summary[a][k] for k in ("success", "n", "supervised_mean", "supervised_std",
+                                                      "env_steps_mean")} for a in algos},
+            "timing": {r["algo"]: {k: r[k] for k in ("compile_s", "run_s", "steps_run")} for r in results},
+            "files": files}
+
+
+class _progress:
+    """A rich bar per algorithm over the step budget; a no-op when disabled."""
+
+    def __init__(self, enabled: bool, budget: int, algos):
+        self.enabled, self.budget, self.algos = enabled, budget, algos
+        self.tasks: dict = {}
+
+    def __enter__(self):
+        if not self.enabled:
+            return None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                          TextColumn("steps"), TimeElapsedColumn(), console=_stderr_console())
+        self.p.start()
+        for a in self.algos:
+            self.tasks[a] = self.p.add_task(f"{a:<14} done 0", total=self.budget)
+        return self.update
+
+    def update(self, algo: str, steps: int, done: int, n: int) -> None:
+        self.p.update(self.tasks[algo], completed=self.budget if done == n else steps,
+                      description=f"{algo:<14} done {done}/{n}")
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.p.stop()
+        return False
+
+
+def _stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True)

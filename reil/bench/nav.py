@@ -1,0 +1,339 @@
+"""Navigation table of the paper (SPEC 4): online / offline IIL with MimeticSNAIL on OA or TH.
+
+`reil bench nav --task oa|th --mode online|offline --algos reil,reil-only-bc,hg-dagger
+--episodes 100 --seeds 1 --out DIR` runs `reil.interaction.nav_online` per algorithm and seed
+and writes to `--out`:
+
+- `results.json`: `meta` (command, sizes, config of every algorithm, times), `runs` (per run
+  its per-episode rows and `summary`), `summary` (per mode and algorithm, `summarize_runs` over
+  seeds), `tests` (Welch t-tests between algorithm pairs per metric, on the pooled episodes);
+- `table.md`: ours beside the paper's Table "Mobile Robot Navigation Results";
+- `results.png`: like the paper's "Obstacle avoidance results": episode length over episodes,
+  angular acceleration over cumulative supervised steps, supervised steps per episode, moving
+  average over `MOVING_AVERAGE` episodes (fewer when a run is shorter).
+
+Offline mode (paper: "offline runs train on all online data"): for each seed, every listed
+algorithm first runs the online protocol; all their episodes are pooled; then a fresh learner
+per algorithm trains `--offline-epochs` passes over the pool and is evaluated for
+`--eval-episodes` episodes with the supervisor watching. Both the online and offline rows go
+to the table.
+
+The size knobs (`--latent`, `--tc-length`, ...) shrink the model for CPU; every value used is
+in `meta.settings`, and the table says when the run is not the paper's protocol.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_ALGOS = ("reil", "reil-only-bc", "hg-dagger")
+MOVING_AVERAGE = 10
+RESULTS_FILE, TABLE_FILE, FIGURE_FILE = "results.json", "table.md", "results.png"
+METRIC_COLUMNS = ("action_error", "supervised_steps", "episode_length", "angular_acceleration")
+LABELS = {"reil": "ReIL", "reil-only-bc": "ReIL (Only BC)", "reil-pretrained": "ReIL (Pre-trained)",
+          "hg-dagger": "HG-DAgger", "hg-dagger-pretrained": "HG-DAgger (Pre-trained)"}
+
+# SPEC 4, paper Table "Mobile Robot Navigation Results": (task, mode, algo) ->
+# error (mean, std), supervised/ep, steps/ep (mean, std), angular acc. (mean, std).
+PAPER = {
+    ("oa", "online", "reil"): ((0.29, 0.061), 3.65, (40.4, 1.783), (0.07, 0.016)),
+    ("oa", "online", "reil-only-bc"): ((0.322, 0.063), 4.5, (46.17, 3.92), (0.081, 0.022)),
+    ("oa", "online", "reil-pretrained"): ((0.27, 0.058), 3.58, (35.28, 0.918), (0.063, 0.02)),
+    ("oa", "online", "hg-dagger"): ((0.285, 0.062), 4.58, (35.64, 0.846), (0.14, 0.057)),
+    ("oa", "offline", "reil"): ((0.247, 0.034), 0.27, (35.73, 1.062), (0.056, 0.009)),
+    ("oa", "offline", "hg-dagger"): ((0.307, 0.055), 1.00, (35.87, 0.46), (0.158, 0.022)),
+    ("th", "online", "reil"): ((0.301, 0.079), 2.72, (19.98, 1.493), (0.086, 0.024)),
+    ("th", "online", "reil-only-bc"): ((0.317, 0.082), 3.06, (22.55, 3.02), (0.085, 0.022)),
+    ("th", "offline", "reil"): ((0.288, 0.058), 0.0, (17.47, 0.61), (0.09, 0.028)),
+    ("th", "offline", "hg-dagger"): ((0.277, 0.039), 0.0, (17.73, 0.64), (0.128, 0.027)),
+}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--task", default="oa", help="oa or th; several (oa,th) alternate episodes in one multi-task model")
+    p.add_argument("--mode", choices=("online", "offline"), default="online")
+    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
+    p.add_argument("--episodes", type=int, default=100, help="online episodes per run (SPEC 4: 100)")
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--out", default="docs/results/nav")
+    p.add_argument("--offline-epochs", type=int, default=100, help="offline: passes over the pooled online data")
+    p.add_argument("--eval-episodes", type=int, default=20, help="offline: evaluation episodes per algorithm")
+    g = p.add_argument_group("sizes (defaults: the paper's; shrink for CPU, recorded in meta)")
+    g.add_argument("--latent", type=int, default=100)
+    g.add_argument("--tc-length", type=int, default=75)
+    g.add_argument("--tc-filters", type=int, default=30)
+    g.add_argument("--critic-hidden", type=int, default=100)
+    g.add_argument("--batch", type=int, default=None, help="minibatch of sequences (paper: 32)")
+    g.add_argument("--epochs-per-episode", type=int, default=None, help="paper: 10")
+    g.add_argument("--chunk-blocks", type=int, default=4, help="TD3 blocks per compiled training call")
+    g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
+    g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
+                   help="what conditions an episode (reil.interaction.nav_online)")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _settings(args):
+    from reil.interaction.nav_online import NavSettings
+
+    return NavSettings(latent=args.latent, tc_length=args.tc_length, tc_filters=args.tc_filters,
+                       critic_hidden=args.critic_hidden, batch_size=args.batch,
+                       epochs_per_episode=args.epochs_per_episode, chunk_blocks=args.chunk_blocks,
+                       demo=args.demo, max_steps=args.max_steps)
+
+
+def _is_paper_protocol(args, settings) -> bool:
+    from reil.interaction.nav_online import NavSettings
+
+    paper = NavSettings()
+    same = all(getattr(settings, k) == getattr(paper, k) for k in
+               ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode", "max_steps"))
+    return same and args.episodes == 100 and len(_tasks(args)) == 1
+
+
+def _tasks(args) -> tuple[str, ...]:
+    from reil.cli.main import UserError
+    from reil.interaction.nav_online import NAV_ENVS
+
+    tasks = tuple(t.strip() for t in args.task.split(",") if t.strip())
+    bad = [t for t in tasks if t not in NAV_ENVS]
+    if not tasks or bad:
+        raise UserError(f"unknown task {','.join(bad) or args.task!r}; choose from {', '.join(NAV_ENVS)}")
+    return tasks
+
+
+def _algos(args) -> list[str]:
+    from reil.algorithms.config import VARIANTS
+    from reil.cli.main import UserError
+
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    bad = [a for a in algos if a not in VARIANTS]
+    if not algos or bad:
+        raise UserError(f"unknown algorithm(s) {', '.join(bad)}; choose from {', '.join(VARIANTS)}")
+    if any(a.endswith("pretrained") for a in algos):
+        raise UserError("the -pretrained variants are not part of the navigation protocol yet")
+    return algos
+
+
+def run(args) -> dict:
+    from reil.cli.main import UserError
+    from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
+    from reil.metrics.nav import summarize
+
+    tasks, algos = _tasks(args), _algos(args)
+    if args.episodes < 1 or args.seeds < 1:
+        raise UserError("--episodes and --seeds must be >= 1")
+    try:
+        settings = _settings(args)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    runs = []
+    for seed in seeds:
+        online = {}
+        for algo in algos:
+            def progress(row, algo=algo, seed=seed):
+                log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
+                    f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
+                    f"ok {row['success']} train {row['train_wall_s']:.1f}s")
+            r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress)
+            online[algo] = r
+            runs.append(_run_entry(algo, seed, "online", tasks, r.episodes, r.wall_s))
+        if args.mode == "offline":
+            pool = merge_memories([r.memory for r in online.values()])
+            for algo in algos:
+                learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings)
+                t_eval = time.perf_counter()
+                rows = evaluate(learner, state, tasks, args.eval_episodes, seed, settings,
+                                demos=online[algo].demos)
+                log(f"[{algo} seed {seed}] offline: trained {train_s:.1f}s on {int(pool.size)} episodes, "
+                    f"eval {summarize(rows)['episode_length']['mean']:.1f} steps/ep")
+                runs.append(_run_entry(algo, seed, "offline", tasks, rows, time.perf_counter() - t_eval,
+                                       train_wall_s=train_s, pool_episodes=int(pool.size)))
+    wall = time.perf_counter() - t0
+    meta = {
+        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
+        "task": ",".join(tasks), "mode": args.mode, "algos": algos, "episodes": args.episodes, "seeds": seeds,
+        "offline_epochs": args.offline_epochs if args.mode == "offline" else None,
+        "eval_episodes": args.eval_episodes if args.mode == "offline" else None,
+        "settings": settings.to_dict(), "seq_len": settings.seq_len,
+        "configs": {a: make_learner(a, settings).config.to_dict() for a in algos},
+        "paper_protocol": _is_paper_protocol(args, settings),
+        "moving_average": MOVING_AVERAGE, "wall_s": wall,
+        "platform": {"python": platform.python_version(), "machine": platform.machine()},
+    }
+    result = write_results(runs, meta, Path(args.out), figures=not args.no_figures)
+    return {"out": str(args.out), "wall_s": round(wall, 1),
+            "summary": {m: {a: {k: _r(v["mean"]) for k, v in s.items()} for a, s in d.items()}
+                        for m, d in result["summary"].items()}}
+
+
+def _run_entry(algo, seed, mode, tasks, rows, wall_s, **extra) -> dict:
+    from reil.metrics.nav import summarize
+
+    return {"algo": algo, "seed": seed, "mode": mode, "task": ",".join(tasks), "episodes": rows,
+            "summary": summarize(rows), "wall_s": wall_s, **extra}
+
+
+# ---------------------------------------------------------------------- files
+def _r(x, n=4):
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else round(float(x), n)
+
+
+def _clean(o):
+    """JSON without NaN (null instead): the files stay valid JSON."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        return None if not math.isfinite(float(o)) else float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def summaries(runs: list[dict]) -> dict:
+    """`{mode: {algo: summarize_runs(...)}}` over seeds."""
+    from reil.metrics.nav import summarize_runs
+
+    out: dict = {}
+    for mode in dict.fromkeys(r["mode"] for r in runs):
+        out[mode] = {}
+        for algo in dict.fromkeys(r["algo"] for r in runs if r["mode"] == mode):
+            out[mode][algo] = summarize_runs([r["episodes"] for r in runs if r["mode"] == mode and r["algo"] == algo])
+    return out
+
+
+def t_tests(runs: list[dict]) -> list[dict]:
+    """Welch t-tests between every algorithm pair of a mode, per metric, over the pooled episodes."""
+    from reil.metrics.nav import welch_t_test
+
+    out = []
+    for mode in dict.fromkeys(r["mode"] for r in runs):
+        algos = list(dict.fromkeys(r["algo"] for r in runs if r["mode"] == mode))
+        for a, b in itertools.combinations(algos, 2):
+            for m in METRIC_COLUMNS:
+                xa = [e[m] for r in runs if r["mode"] == mode and r["algo"] == a for e in r["episodes"]]
+                xb = [e[m] for r in runs if r["mode"] == mode and r["algo"] == b for e in r["episodes"]]
+                na = int(np.sum(~np.isnan(np.asarray(xa, float))))
+                nb = int(np.sum(~np.isnan(np.asarray(xb, float))))
+                t = p = None
+                if na >= 2 and nb >= 2:
+                    with np.errstate(all="ignore"):
+                        res = welch_t_test(xa, xb)
+                    t, p = _r(res["t"]), _r(res["p"])
+                out.append({"mode": mode, "a": a, "b": b, "metric": m, "n_a": na, "n_b": nb, "t": t, "p": p})
+    return out
+
+
+def _fmt(mean, std=None, n=3) -> str:
+    if mean is None or (isinstance(mean, float) and not math.isfinite(mean)):
+        return "-"
+    s = f"{mean:.{n}f}"
+    if std is not None and math.isfinite(std):
+        s += f" ({std:.{n}f})"
+    return s
+
+
+def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> str:
+    task = meta["task"]
+    lines = [f"# Navigation results (`reil bench nav`), task {task.upper()}", ""]
+    if not meta.get("paper_protocol"):
+        s = meta["settings"]
+        lines += ["**Reduced protocol - not comparable number for number with the paper.** "
+                  f"{meta['episodes']} online episodes (paper: 100), seeds {meta['seeds']}, latent {s['latent']}, "
+                  f"TCBlock length {s['tc_length']} / filters {s['tc_filters']}, critic hidden {s['critic_hidden']}, "
+                  f"batch {s['batch_size'] or 32}, epochs/episode {s['epochs_per_episode'] or 10}, "
+                  f"demonstration: {s['demo']}.", ""]
+    lines += ["Mean (std). Ours: per-episode metrics averaged per run, then mean and std over runs "
+              "(one run: std over its episodes). Error: action error on agent steps; supervised/ep and steps/ep: "
+              "per episode; angular acc.: `1/T sum |omega_t - omega_{t-1}|`.", "",
+              "| task | mode | algorithm | source | error | supervised/ep | steps/ep | angular acc. | success |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for mode, per_algo in summary.items():
+        for algo, s in per_algo.items():
+            rs = [r for r in runs if r["mode"] == mode and r["algo"] == algo]
+            if len(rs) == 1:  # one run: the spread over its episodes says more than a NaN over runs
+                s = rs[0]["summary"]
+            ok = sum(e["success"] for r in rs for e in r["episodes"])
+            n = sum(len(r["episodes"]) for r in rs)
+            m = {k: (s[k]["mean"], s[k]["std"]) for k in METRIC_COLUMNS}
+            lines.append(f"| {task.upper()} | {mode} | {LABELS.get(algo, algo)} | ours | {_fmt(*m['action_error'])} | "
+                         f"{_fmt(m['supervised_steps'][0], None, 2)} | {_fmt(*m['episode_length'], n=2)} | "
+                         f"{_fmt(*m['angular_acceleration'])} | {ok}/{n} |")
+            p = PAPER.get((task, mode, algo))
+            if p is not None:
+                lines.append(f"| {task.upper()} | {mode} | {LABELS.get(algo, algo)} | paper | {_fmt(*p[0])} | "
+                             f"{p[1]:.2f} | {_fmt(*p[2], n=2)} | {_fmt(*p[3])} | - |")
+    lines += ["", "## Welch t-tests (two-tailed, unequal variances, pooled episodes)", "",
+              "| mode | a | b | metric | n_a | n_b | t | p |", "|---|---|---|---|---|---|---|---|"]
+    for t in tests:
+        tv = "-" if t["t"] is None else f"{t['t']:.3f}"
+        pv = "-" if t["p"] is None else f"{t['p']:.3g}"
+        lines.append(f"| {t['mode']} | {t['a']} | {t['b']} | {t['metric']} | {t['n_a']} | {t['n_b']} | {tv} | {pv} |")
+    lines += ["", f"Wall time {meta['wall_s']:.0f} s. Settings and configs: `{RESULTS_FILE}` (`meta`).", ""]
+    return "\n".join(lines)
+
+
+def moving_average(x, n: int = MOVING_AVERAGE) -> np.ndarray:
+    """Trailing mean over up to `n` values (the first points average what exists so far)."""
+    x = np.asarray(x, float)
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(idx - n, 0)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def figure(runs: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for r in runs:
+        if r["mode"] != "online":
+            continue
+        eps = r["episodes"]
+        lab = f"{LABELS.get(r['algo'], r['algo'])} (seed {r['seed']})"
+        ln = [e["episode_length"] for e in eps]
+        sup = [e["supervised_steps"] for e in eps]
+        acc = [e["angular_acceleration"] for e in eps]
+        ax[0].plot(np.arange(1, len(ln) + 1), moving_average(ln), label=lab)
+        ax[1].plot(np.cumsum(sup), moving_average(acc), label=lab)
+        ax[2].plot(np.arange(1, len(sup) + 1), moving_average(sup), label=lab)
+    ax[0].set(xlabel="episode", ylabel="episode length (steps)")
+    ax[1].set(xlabel="cumulative supervised steps", ylabel="angular acceleration")
+    ax[2].set(xlabel="episode", ylabel="supervised steps per episode")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
+    fig.suptitle(f"{title} (moving average n = {MOVING_AVERAGE})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_results(runs: list[dict], meta: dict, out: Path, figures: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    summary, tests = summaries(runs), t_tests(runs)
+    result = _clean({"meta": meta, "summary": summary, "tests": tests, "runs": runs})
+    (out / RESULTS_FILE).write_text(json.dumps(result, indent=1))
+    (out / TABLE_FILE).write_text(table_md(runs, meta, summary, tests))
+    if figures:
+        name = {"oa": "Obstacle avoidance", "th": "Target hitting"}.get(meta["task"], meta["task"])
+        figure(runs, out / FIGURE_FILE, f"{name} results")
+    return result

@@ -1,0 +1,180 @@
+"""Files of `reil bench cartpole`: `results.json`, `table.md` (ours beside the paper's Table
+"Simulated Cartpole Results", Welch t-tests) and the figure "supervised steps vs performance".
+
+Statistics, as in the paper's table: supervised steps of the *successful* runs only, mean and
+sample standard deviation (ddof=1; the paper does not say which), and the success count.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+RESULTS_FILE = "results.json"
+TABLE_FILE = "table.md"
+FIGURE_FILE = "supervised_vs_performance.png"
+MOVING_AVERAGE = 10  # episodes, as the paper's Fig. "Simulation results"
+
+# Paper Table "Simulated Cartpole Results" (SPEC 3): mean, std of supervised steps over successful
+# runs, successes, runs.
+PAPER = {
+    "reil": (270.7, 53.21, 20, 20),
+    "reil-only-rl": (978.667, 393.26, 3, 4),
+    "hg-dagger": (251.6, 45.144, 20, 20),
+    "iarl": (411.27, 267.731, 16, 20),
+}
+LABELS = {"reil": "ReIL", "reil-only-rl": "ReIL (Only RL)", "reil-only-bc": "ReIL (Only BC)",
+          "hg-dagger": "HG-DAgger", "iarl": "IARL"}
+
+
+def _algos(runs) -> list[str]:
+    return list(dict.fromkeys(r["algo"] for r in runs))
+
+
+def _mean_std(x) -> tuple[float | None, float | None]:
+    x = np.asarray(x, float)
+    if len(x) == 0:
+        return None, None
+    return float(x.mean()), (float(x.std(ddof=1)) if len(x) > 1 else None)
+
+
+def summary(runs: list[dict]) -> dict:
+    """Per algorithm: success count, runs, supervised steps mean/std over successful runs, and
+    environment steps / episodes of those runs."""
+    out = {}
+    for a in _algos(runs):
+        rs = [r for r in runs if r["algo"] == a]
+        ok = [r for r in rs if r["success"]]
+        m, s = _mean_std([r["supervised_steps"] for r in ok])
+        em, _ = _mean_std([r["env_steps"] for r in ok])
+        epm, _ = _mean_std([r["episodes"] for r in ok])
+        out[a] = {"success": len(ok), "n": len(rs), "supervised_mean": _round(m), "supervised_std": _round(s),
+                  "env_steps_mean": _round(em), "episodes_mean": _round(epm),
+                  "env_steps_max": max((r["env_steps"] for r in ok), default=None)}
+    return out
+
+
+def welch_tests(runs: list[dict]) -> list[dict]:
+    """Welch's t-test (unequal variances) between every pair of algorithms on the supervised
+    steps of their successful runs; `None` where a side has fewer than two successes."""
+    from scipy import stats
+
+    algos = _algos(runs)
+    sup = {a: [r["supervised_steps"] for r in runs if r["algo"] == a and r["success"]] for a in algos}
+    out = []
+    for a, b in itertools.combinations(algos, 2):
+        t = p = None
+        if len(sup[a]) >= 2 and len(sup[b]) >= 2:
+            res = stats.ttest_ind(sup[a], sup[b], equal_var=False)
+            t, p = _finite(res.statistic), _finite(res.pvalue)
+        out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), "t": t, "p": p})
+    return out
+
+
+def table_md(runs: list[dict], meta: dict) -> str:
+    s, tests = summary(runs), welch_tests(runs)
+    lines = ["# Simulated CartPole results (`reil bench cartpole`)", "",
+             f"Command: `{meta.get('command', '')}`  ", f"Budget {meta.get('budget')} environment steps per run; "
+             f"total wall time {meta.get('wall_time_s')} s.", "",
+             "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
+             "Paper: Table \"Simulated Cartpole Results\".", "",
+             "| algorithm | supervised steps (ours) | success (ours) | supervised steps (paper) | success (paper) "
+             "| env steps, mean (ours) | episodes, mean (ours) |",
+             "|---|---|---|---|---|---|---|"]
+    for a, v in s.items():
+        paper = PAPER.get(a)
+        lines.append(f"| {LABELS.get(a, a)} | {_fmt_ms(v['supervised_mean'], v['supervised_std'])} | {v['success']}/{v['n']} "
+                     f"| {_fmt_ms(*paper[:2]) if paper else '-'} | {f'{paper[2]}/{paper[3]}' if paper else '-'} "
+                     f"| {_fmt(v['env_steps_mean'])} | {_fmt(v['episodes_mean'])} |")
+    lines += ["", "Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
+              "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
+    for t in tests:
+        lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
+                     f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    lines += ["", f"Figure: `{FIGURE_FILE}` (x: cumulative supervised steps at the end of each episode; y: episode "
+              f"length, moving average over {MOVING_AVERAGE} episodes; mean over the seeds of each algorithm).", ""]
+    return "\n".join(lines)
+
+
+def performance_curve(run: dict, n: int = MOVING_AVERAGE) -> tuple[np.ndarray, np.ndarray]:
+    """One run's curve: cumulative supervised steps at each episode end, and the trailing moving
+    average of episode length over the last `n` episodes (fewer at the start)."""
+    lengths = np.asarray(run["episode_lengths"], float)
+    x = np.cumsum(np.asarray(run["episode_supervised_steps"], float))
+    c = np.cumsum(np.concatenate([[0.0], lengths]))
+    k = np.arange(1, len(lengths) + 1)
+    lo = np.maximum(k - n, 0)
+    return x, (c[k] - c[lo]) / (k - lo)
+
+
+def mean_curve(runs: list[dict], grid: np.ndarray) -> np.ndarray:
+    """Mean over runs of each run's curve on a common x grid (step interpolation: the value of the
+    last episode ended at or before x; a finished run keeps its final value)."""
+    ys = []
+    for r in runs:
+        x, y = performance_curve(r)
+        if len(x) == 0:
+            continue
+        idx = np.searchsorted(x, grid, side="right") - 1
+        ys.append(np.where(idx >= 0, y[np.clip(idx, 0, None)], np.nan))
+    if not ys:
+        return np.full_like(grid, np.nan)
+    with warnings.catch_warnings():  # x before any run's first episode end: NaN, not a warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(np.stack(ys), axis=0)
+
+
+def plot(path: Path, runs: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    xmax = max((sum(r["episode_supervised_steps"]) for r in runs), default=1)
+    grid = np.linspace(0, max(xmax, 1), 400)
+    for a in _algos(runs):
+        rs = [r for r in runs if r["algo"] == a]
+        ax.plot(grid, mean_curve(rs, grid), label=f"{LABELS.get(a, a)} ({len(rs)} seeds)")
+    ax.set_xlabel("supervised steps")
+    ax.set_ylabel(f"episode length (moving average, {MOVING_AVERAGE} episodes)")
+    ax.set_title("Simulated CartPole: supervised steps vs agent performance")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
+    """Write the three files; returns their paths."""
+    out = Path(out)
+    results = {"meta": meta, "summary": summary(runs), "welch_tests": welch_tests(runs), "runs": runs}
+    paths = [out / RESULTS_FILE, out / TABLE_FILE, out / FIGURE_FILE]
+    paths[0].write_text(json.dumps(results, indent=1))
+    paths[1].write_text(table_md(runs, meta))
+    plot(paths[2], runs)
+    return [str(p) for p in paths]
+
+
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _round(v, nd: int = 3):
+    return None if v is None else round(v, nd)
+
+
+def _fmt(v, nd: int = 1) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def _fmt_ms(m, s) -> str:
+    if m is None:
+        return "-"
+    return f"{m:g} ({s:g})" if s is not None else f"{m:g}"

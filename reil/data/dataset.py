@@ -1,0 +1,317 @@
+"""Interaction datasets in Minari's on-disk format, appended one episode at a time.
+
+A dataset written here opens with plain `minari.load_dataset(ID)` (Minari 0.5, HDF5 storage):
+
+    $MINARI_DATASETS_PATH/ID/data/          (default root ~/.minari/datasets)
+      metadata.json      Minari metadata, plus "reil": {"format", "task", "env_id"}
+      main_data.hdf5     episode_0, episode_1, ... each with observations (T+1), actions (T),
+                         rewards, terminations, truncations (T) and infos/ (T+1)
+
+`infos` follow Minari's convention that `infos[t]` belongs to `observations[t]`:
+  f_demo[t]        who controls at s_t (1 supervisor, 0 agent); f_demo[T] = f_demo_next of the last step
+  agent_action[t]  the agent's proposal at s_t, on every step (NaN at t = T)
+  label[t]         the supervisor's desired action at s_t (NaN where none, and at t = T)
+  f_s[t]           the supervisor's task-end signal on reaching s_t (f_s[0] = 0)
+so step t's `f_demo_next` is `f_demo[t+1]` and its `f_s` is `f_s[t+1]`.
+
+Crash safety: each episode is written into a copy of the HDF5 file which then replaces the
+original (fsync, rename), and metadata.json is replaced the same way afterwards. A `kill -9`
+therefore loses at most the episode being written; if it lands between the two renames the
+file holds one episode more than the metadata, which Minari ignores and `DatasetWriter`
+repairs on the next append. The copy makes an append cost O(dataset size): fine for the
+datasets of this project (a 3000-step CartPole episode is ~150 kB, a navigation episode ~300 kB).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+FORMAT = "reil-iil-v1"
+MAIN_FILE = "main_data.hdf5"
+METADATA_FILE = "metadata.json"
+INFO_FIELDS = ("f_demo", "agent_action", "label", "f_s")
+_ID_RE = re.compile(r"^(?:[\w.-]+/)*[\w.-]+-v\d+$")
+
+
+class DatasetError(ValueError):
+    """A missing, foreign, corrupt or mismatching dataset (reported as one line)."""
+
+
+@dataclass(frozen=True)
+class DatasetLocation:
+    dataset_id: str
+    data_path: Path  # the folder holding metadata.json and main_data.hdf5
+
+
+def locate(spec: str | os.PathLike) -> DatasetLocation:
+    """A Minari dataset id (`reil/cartpole-teleop-v0`, under MINARI_DATASETS_PATH) or a path.
+
+    A path is anything absolute, starting with `.` or `~`, or not shaped like an id; it may
+    name the dataset folder or its `data/` folder.
+    """
+    s = str(spec)
+    if not s:
+        raise DatasetError("empty dataset name")
+    if _ID_RE.match(s) and not s.startswith((".", "/", "~")):
+        from minari.storage.datasets_root_dir import get_dataset_path
+
+        return DatasetLocation(s, Path(get_dataset_path(s)) / "data")
+    p = Path(s).expanduser()
+    if p.name == "data" and (p / METADATA_FILE).exists():
+        return DatasetLocation(p.parent.name, p)
+    return DatasetLocation(p.name, p / "data")
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    tmp.replace(path)
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def read_metadata(loc: DatasetLocation) -> dict:
+    p = loc.data_path / METADATA_FILE
+    if not p.exists():
+        raise DatasetError(f"dataset {loc.dataset_id!r} not found (no {p})")
+    try:
+        meta = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"corrupt dataset metadata {p}: {e}") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"corrupt dataset metadata {p}: not a JSON object")
+    return meta
+
+
+def _check_reil(loc: DatasetLocation, meta: dict) -> dict:
+    r = meta.get("reil")
+    if not isinstance(r, dict) or r.get("format") != FORMAT:
+        raise DatasetError(f"{loc.data_path} is not a reil interaction dataset (no f_demo/agent_action "
+                           f"infos; record one with `reil record` or `reil teleop`)")
+    if meta.get("data_format", "hdf5") != "hdf5":
+        raise DatasetError(f"dataset {loc.dataset_id!r} uses storage {meta.get('data_format')!r}; only hdf5 is supported")
+    return r
+
+
+class DatasetWriter:
+    """Appends finished episodes; the dataset is complete and loadable after every append."""
+
+    def __init__(self, loc: DatasetLocation, meta: dict, obs_space, action_space):
+        self.loc = loc
+        self.meta = meta
+        self.observation_space = obs_space
+        self.action_space = action_space
+
+    # ----------------------------------------------------------------- creation / opening
+    @classmethod
+    def open(cls, spec, env, task: str, *, description: str = "", append: bool = True) -> "DatasetWriter":
+        """Create the dataset for `env`, or (append=True) continue an existing one of the same task."""
+        import h5py
+        from minari import __version__ as minari_version
+        from minari.serialization import deserialize_space, serialize_space
+
+        loc = locate(spec)
+        obs_space, act_space = env.observation_space, env.action_space
+        if (loc.data_path / METADATA_FILE).exists():
+            if not append:
+                raise DatasetError(f"dataset {loc.dataset_id!r} already exists at {loc.data_path}")
+            meta = read_metadata(loc)
+            r = _check_reil(loc, meta)
+            if r.get("task") != task:
+                raise DatasetError(f"dataset {loc.dataset_id!r} holds task {r.get('task')!r}, not {task!r}")
+            try:
+                same = (deserialize_space(meta["observation_space"]) == obs_space
+                        and deserialize_space(meta["action_space"]) == act_space)
+            except Exception as e:  # noqa: BLE001 - any decoding failure is a corrupt dataset
+                raise DatasetError(f"corrupt dataset metadata in {loc.data_path}: {type(e).__name__}: {e}") from None
+            if not same:
+                raise DatasetError(f"dataset {loc.dataset_id!r} has other observation/action spaces than {env.spec.id}")
+            w = cls(loc, meta, obs_space, act_space)
+            w._repair()
+            return w
+        loc.data_path.mkdir(parents=True, exist_ok=True)
+        env_spec = getattr(env, "spec", None)
+        meta = {
+            "dataset_id": loc.dataset_id, "minari_version": minari_version, "data_format": "hdf5",
+            # raw arrays: navigation frames are 30x40 and JPEG would alter what the agent saw
+            "jpeg_encoding": False,
+            "observation_space": serialize_space(obs_space), "action_space": serialize_space(act_space),
+            "total_episodes": 0, "total_steps": 0, "dataset_size": 0.0,
+            "algorithm_name": "reil interaction loop", "description": description or f"reil {task} interaction data",
+            "reil": {"format": FORMAT, "task": task, "env_id": env_spec.id if env_spec is not None else None,
+                     "info_fields": list(INFO_FIELDS)},
+        }
+        if env_spec is not None:
+            try:
+                meta["env_spec"] = env_spec.to_json()
+            except (TypeError, ValueError):  # pragma: no cover - unserialisable kwargs
+                pass
+        with h5py.File(loc.data_path / MAIN_FILE, "w", track_order=True):
+            pass
+        w = cls(loc, meta, obs_space, act_space)
+        w._write_metadata()
+        return w
+
+    @property
+    def main_file(self) -> Path:
+        return self.loc.data_path / MAIN_FILE
+
+    @property
+    def total_episodes(self) -> int:
+        return int(self.meta["total_episodes"])
+
+    def _write_metadata(self) -> None:
+        _atomic_write(self.loc.data_path / METADATA_FILE, json.dumps(self.meta).encode())
+
+    def _repair(self) -> None:
+        """Make the metadata match the file (a crash between the two renames of an append)."""
+        import h5py
+
+        try:
+            with h5py.File(self.main_file, "r") as f:
+                n = len([k for k in f.keys() if k.startswith("episode_")])
+                steps = sum(int(f[f"episode_{i}"].attrs["total_steps"]) for i in range(n))
+        except Exception as e:  # noqa: BLE001
+            raise DatasetError(f"corrupt dataset file {self.main_file}: {type(e).__name__}: {e}") from None
+        if n != self.meta.get("total_episodes") or steps != self.meta.get("total_steps"):
+            self.meta.update(total_episodes=n, total_steps=steps)
+            self._write_metadata()
+
+    # ----------------------------------------------------------------- appending
+    def append_episode(self, steps: Sequence, seed: int | None = None, *, truncate_last: bool = False) -> int:
+        """Write one episode (the `Step`s of `reil.interaction.loop`); returns its index.
+
+        `truncate_last` marks an episode stopped by the person (Esc) as truncated at its last step.
+        """
+        import h5py
+
+        if not steps:
+            raise ValueError("an episode needs at least one step")
+        ep = episode_arrays(steps, self.action_space.shape)
+        if truncate_last and not (ep["terminations"][-1] or ep["truncations"][-1]):
+            ep["truncations"][-1] = True
+        idx = self.total_episodes
+        tmp = self.main_file.with_name(MAIN_FILE + ".tmp")
+        shutil.copyfile(self.main_file, tmp)
+        with h5py.File(tmp, "a", track_order=True) as f:
+            g = f.create_group(f"episode_{idx}")
+            g.attrs["id"] = idx
+            if seed is not None:
+                g.attrs["seed"] = int(seed)
+            g.attrs["total_steps"] = len(steps)
+            for k in ("observations", "actions", "rewards", "terminations", "truncations"):
+                g.create_dataset(k, data=ep[k])
+            infos = g.create_group("infos")
+            for k in INFO_FIELDS:
+                infos.create_dataset(k, data=ep["infos"][k])
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        tmp.replace(self.main_file)
+        _fsync_dir(self.loc.data_path)
+        self.meta["total_episodes"] = idx + 1
+        self.meta["total_steps"] = int(self.meta["total_steps"]) + len(steps)
+        self.meta["dataset_size"] = round(self.main_file.stat().st_size / 1e6, 3)
+        self._write_metadata()
+        return idx
+
+
+def episode_arrays(steps: Sequence, act_shape: tuple) -> dict:
+    """The Minari arrays of one episode (see the module docstring for the info layout)."""
+    nan = np.full(act_shape, np.nan, np.float32)
+    obs = np.stack([np.asarray(s.obs) for s in steps] + [np.asarray(steps[-1].next_obs)])
+    agent = np.stack([np.asarray(s.agent_action, np.float32).reshape(act_shape) for s in steps] + [nan])
+    label = np.stack([nan if s.label is None else np.asarray(s.label, np.float32).reshape(act_shape) for s in steps] + [nan])
+    f_demo = np.array([s.f_demo for s in steps] + [steps[-1].f_demo_next], np.int8)
+    f_s = np.array([0] + [int(s.f_s) for s in steps], np.int8)
+    return {
+        "observations": obs,
+        "actions": np.stack([np.asarray(s.action, np.float32).reshape(act_shape) for s in steps]),
+        "rewards": np.array([s.r_task for s in steps], np.float64),
+        "terminations": np.array([s.terminated for s in steps], bool),
+        "truncations": np.array([s.truncated for s in steps], bool),
+        "infos": {"f_demo": f_demo, "agent_action": agent, "label": label, "f_s": f_s},
+    }
+
+
+# --------------------------------------------------------------------------- reading
+@dataclass
+class Transitions:
+    """All steps of a dataset as flat arrays (one row per step), ready for the replay memory."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    r_task: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    f_demo: np.ndarray
+    f_demo_next: np.ndarray
+    f_s: np.ndarray
+    agent_action: np.ndarray
+    label: np.ndarray
+    episodes: int
+    meta: dict
+
+    def __len__(self) -> int:
+        return int(self.r_task.shape[0])
+
+
+def load_transitions(spec) -> Transitions:
+    """Read a reil dataset through Minari itself (so what trains is what Minari sees)."""
+    import minari
+
+    loc = locate(spec)
+    meta = read_metadata(loc)
+    r = _check_reil(loc, meta)
+    try:
+        ds = minari.MinariDataset(loc.data_path)
+        episodes = list(ds.iterate_episodes())
+    except Exception as e:  # noqa: BLE001 - h5py/minari raise many types on a damaged file
+        raise DatasetError(f"cannot read dataset {loc.dataset_id!r} ({loc.data_path}): {type(e).__name__}: {e}") from None
+    if not episodes:
+        raise DatasetError(f"dataset {loc.dataset_id!r} has no episodes")
+    cols: dict[str, list] = {k: [] for k in ("obs", "action", "r_task", "next_obs", "terminated", "truncated",
+                                              "f_demo", "f_demo_next", "f_s", "agent_action", "label")}
+    for ep in episodes:
+        infos = ep.infos or {}
+        missing = [k for k in INFO_FIELDS if k not in infos]
+        if missing:
+            raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} lacks infos {', '.join(missing)}")
+        T = len(ep.rewards)
+        o = np.asarray(ep.observations)
+        if o.shape[0] != T + 1 or any(np.shape(infos[k])[0] != T + 1 for k in INFO_FIELDS):
+            raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} has inconsistent lengths")
+        f_demo = np.asarray(infos["f_demo"])
+        cols["obs"].append(o[:-1])
+        cols["next_obs"].append(o[1:])
+        cols["action"].append(np.asarray(ep.actions, np.float32).reshape(T, -1))
+        cols["r_task"].append(np.asarray(ep.rewards, np.float32))
+        cols["terminated"].append(np.asarray(ep.terminations, bool))
+        cols["truncated"].append(np.asarray(ep.truncations, bool))
+        cols["f_demo"].append(f_demo[:-1])
+        cols["f_demo_next"].append(f_demo[1:])
+        cols["f_s"].append(np.asarray(infos["f_s"])[1:])
+        cols["agent_action"].append(np.asarray(infos["agent_action"], np.float32)[:-1].reshape(T, -1))
+        cols["label"].append(np.asarray(infos["label"], np.float32)[:-1].reshape(T, -1))
+    out = {k: np.concatenate(v) for k, v in cols.items()}
+    return Transitions(**out, episodes=len(episodes), meta={**meta, "reil": r})

@@ -1,0 +1,401 @@
+"""Online and offline interactive imitation learning on the navigation tasks (SPEC 4) with the
+sequence learner (`reil.algorithms.sequence`, MimeticSNAIL actor and critics).
+
+Online protocol, per episode:
+
+1. `run_episode` (the one interaction loop) with a `SequenceAgent` and `NavSupervisor`;
+2. the episode is packed with the demonstration it was conditioned on into one sequence
+   `[demo, episode, s_{T+1}]` and stored in the sequence memory;
+3. `train_epochs` runs the between-episode schedule (`epochs_per_episode` passes over the
+   stored sequences);
+4. the per-episode metrics of `reil.metrics.nav` are recorded.
+
+Which demonstration conditions an episode (`NavSettings.demo`):
+
+- "last-success" (default): none until the task has had a successful episode, then the most
+  recent successful episode of that task, as executed (supervisor frames included, with their
+  `f_demo`). SPEC 4: the agent receives no demonstration before RL begins; with a supervisor
+  that prevents failures most episodes succeed, so this is usually the previous episode, the
+  closest on-robot analogue of "show it what the task looks like" that needs no extra
+  supervisor time.
+- "expert": one whole-task supervisor demonstration per task, recorded before RL begins (its
+  steps are counted in `demo_steps`, not in the episodes' supervised steps). This departs from
+  SPEC 4's single-task protocol; it is what multi-task mode needs, because there the
+  demonstration is what tells the model which task it is doing.
+- "none": never conditioned.
+
+The stored sequence pairs an episode with the demonstration it was acted on, so training sees
+exactly the context the policy saw.
+
+Offline protocol (`train_offline` + `evaluate`): a fresh learner trained for a number of epochs
+over all stored sequences, then evaluated in the simulator with the supervisor still watching
+(as the paper's offline rows report supervised steps), no learning during evaluation.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Sequence
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reil.algorithms.config import make_config
+from reil.algorithms.sequence import (
+    SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
+)
+from reil.interaction.loop import Episode, Step, run_episode
+from reil.metrics.nav import episode_metrics
+
+NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
+OBS_SHAPE = (30, 40, 3)
+MAX_STEPS = 75
+TF_THRESHOLD = 0.5
+DEMO_CHOICES = ("last-success", "expert", "none")
+
+
+@dataclass(frozen=True)
+class NavSettings:
+    """Sizes of one run. Defaults are the paper's (SPEC 4, 5); smaller values are for CPU runs
+    and are recorded with every result."""
+
+    latent: int = 100
+    tc_length: int = 75
+    tc_filters: int = 30
+    critic_hidden: int = 100
+    prev_action: bool = False
+    batch_size: int | None = None
+    """None: the paper's nav batch (32)."""
+    epochs_per_episode: int | None = None
+    """None: the paper's 10."""
+    chunk_blocks: int = 4
+    demo: str = "last-success"
+    max_steps: int = MAX_STEPS
+
+    def __post_init__(self):
+        if self.demo not in DEMO_CHOICES:
+            raise ValueError(f"demo must be one of {', '.join(DEMO_CHOICES)}, got {self.demo!r}")
+
+    @property
+    def seq_len(self) -> int:
+        # a demonstration is itself at most one episode long
+        demo = 0 if self.demo == "none" else self.max_steps
+        return demo + self.max_steps + 1
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
+    over = {}
+    if settings.batch_size is not None:
+        over["batch_size"] = settings.batch_size
+    if settings.epochs_per_episode is not None:
+        over["epochs_per_episode"] = settings.epochs_per_episode
+    config = make_config(algo, "nav", **over)
+    if config.pretrain_demo_steps or config.pretrain_updates:
+        raise ValueError(f"{algo}: BC pre-training is not implemented for the navigation protocol")
+    return SequenceLearner(config, obs_shape=OBS_SHAPE, act_dim=2, latent=settings.latent,
+                           tc_length=settings.tc_length, tc_filters=settings.tc_filters,
+                           critic_hidden=settings.critic_hidden, prev_action=settings.prev_action,
+                           chunk_blocks=settings.chunk_blocks)
+
+
+def make_env(task: str):
+    if task not in NAV_ENVS:
+        raise ValueError(f"unknown navigation task {task!r}; choose from {', '.join(NAV_ENVS)}")
+    import reil.envs  # noqa: F401  (registers the environments)
+
+    return gym.make(NAV_ENVS[task], render_mode="rgb_array")
+
+
+# ---------------------------------------------------------------------- the agent adapter
+class SequenceAgent:
+    """`SequencePolicy` behind the loop's `Agent` interface (`reset()`, `act(obs)`).
+
+    The loop does not pass `f_demo_{t-1}`, so the adapter learns who drove each step from the
+    loop itself: pass `agent.observe` as `run_episode(..., on_step=agent.observe)` (or call it
+    from your own `on_step`). `observe(step)` stores `step.f_demo` and the executed `step.action`,
+    which the next `act` feeds as `f_demo_prev` / `prev_action`. Without `observe` every step
+    would look agent-driven. `last_p_tf` is the policy's `P(f_tf)` of the latest `act`.
+    """
+
+    def __init__(self, policy: SequencePolicy, demo: dict | None = None):
+        self.policy, self.demo = policy, demo
+        self.reset()
+
+    def reset(self) -> None:
+        self.policy.reset(self.demo)
+        self.f_demo_prev, self.prev_action = 0.0, None
+        self.last_p_tf = 0.0
+        self.fed: list[float] = []  # f_demo_prev actually fed per step (for checks)
+        self.p_tf: list[float] = []
+
+    def act(self, obs) -> np.ndarray:
+        a, p = self.policy.act(obs, self.f_demo_prev, self.prev_action)
+        self.fed.append(self.f_demo_prev if len(self.fed) else 0.0)
+        self.last_p_tf = p
+        self.p_tf.append(p)
+        return a
+
+    def observe(self, step: Step) -> None:
+        self.f_demo_prev = float(step.f_demo)
+        self.prev_action = np.asarray(step.action, np.float32)
+
+
+class AlwaysSupervise:
+    """The supervisor drives every step: whole-task demonstrations."""
+
+    def __init__(self, supervisor):
+        self.sup = supervisor
+
+    def reset(self, obs, info=None):
+        self.sup.reset(obs, info)
+
+    def wants_control(self, obs, info=None):
+        return True
+
+    def act(self, obs, info=None):
+        return self.sup.act(obs, info)
+
+    def label(self, obs, info=None):
+        return self.sup.label(obs, info)
+
+    def task_done(self, obs, info=None):
+        return self.sup.task_done(obs, info)
+
+
+class _ZeroAgent:
+    def reset(self):
+        pass
+
+    def act(self, obs):
+        return np.zeros(2, np.float32)
+
+
+# ---------------------------------------------------------------------- episode records
+def episode_record(ep: Episode) -> dict:
+    """The NumPy dict `pack_sequence` takes (obs has T + 1 frames: the last is `s_{T+1}`)."""
+    s = ep.steps
+    return dict(
+        obs=np.stack([x.obs for x in s] + [s[-1].next_obs]),
+        action=np.stack([x.action for x in s]).astype(np.float32),
+        r_task=np.array([x.r_task for x in s], np.float32),
+        terminated=np.array([x.terminated for x in s], np.float32),
+        f_demo=np.array([x.f_demo for x in s], np.float32),
+        f_s=np.array([x.f_s for x in s], np.float32),
+    )
+
+
+def as_demo(record: dict) -> dict:
+    """A stored episode as a demonstration: its T frames (not the bootstrap frame)."""
+    return dict(obs=record["obs"][:-1], action=record["action"], f_demo=record["f_demo"], f_s=record["f_s"])
+
+
+def nav_metrics(ep: Episode) -> dict:
+    """`reil.metrics.nav.episode_metrics` of one loop episode (labels on agent steps)."""
+    acts = np.stack([s.action for s in ep.steps])
+    agent = np.stack([s.agent_action for s in ep.steps])
+    labels = np.stack([np.full(2, np.nan) if s.label is None else s.label for s in ep.steps])
+    return episode_metrics(acts, ep.f_demo, agent, labels)
+
+
+def _outcome(ep: Episode) -> dict:
+    info = ep.steps[-1].info
+    return {"success": bool(info.get("success", False)), "failure": info.get("failure") or None}
+
+
+def expert_demo(task: str, env, supervisor, seed: int) -> dict:
+    """One whole-task supervisor demonstration (supervisor drives every step)."""
+    ep = run_episode(env, _ZeroAgent(), AlwaysSupervise(supervisor), seed=seed, max_steps=MAX_STEPS, keep_info=True)
+    return as_demo(episode_record(ep))
+
+
+# ---------------------------------------------------------------------- online
+@dataclass
+class NavRun:
+    """What an online (or evaluation) run leaves: per-episode rows, the learner and its memory."""
+
+    algo: str
+    tasks: tuple[str, ...]
+    seed: int
+    settings: NavSettings
+    episodes: list[dict] = field(default_factory=list)
+    state: object = None
+    memory: SequenceMemory | None = None
+    learner: SequenceLearner | None = None
+    demos: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def _supervisor():
+    from reil.supervisors.nav import NavSupervisor
+
+    return NavSupervisor()
+
+
+def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, settings: NavSettings | None = None,
+               *, progress: Callable[[dict], None] | None = None, train: bool = True) -> NavRun:
+    """Online IIL: `n_episodes` episodes, tasks alternating in the order given (multi-task when
+    there are several), training between episodes. Returns a `NavRun` (rows: the four metrics
+    plus task, success, failure, p_tf_max, times, memory size)."""
+    settings = settings or NavSettings()
+    tasks = tuple(tasks)
+    learner = make_learner(algo, settings)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(seed))
+    memory = sequence_memory_init(max(n_episodes, 1), settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
+    envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
+    sup = _supervisor()
+    demos: dict[str, dict | None] = {t: None for t in envs}
+    if settings.demo == "expert":
+        for i, t in enumerate(envs):
+            demos[t] = expert_demo(t, envs[t], sup, seed=10_000 * (seed + 1) + i)
+    run = NavRun(algo, tasks, seed, settings, learner=learner, demos=demos)
+    key = jax.random.PRNGKey(seed + 1)
+    t_run = time.perf_counter()
+    try:
+        for i in range(n_episodes):
+            task = tasks[i % len(tasks)]
+            demo = demos[task]
+            agent = SequenceAgent(learner.policy(state, capacity=settings.seq_len), demo)
+            ep = run_episode(envs[task], agent, sup, seed=1000 * seed + i, max_steps=settings.max_steps,
+                             on_step=agent.observe, keep_info=True)
+            rec = episode_record(ep)
+            memory = sequence_memory_add(memory, pack_sequence(demo, rec, settings.seq_len))
+            out = _outcome(ep)
+            if settings.demo == "last-success" and out["success"]:
+                demos[task] = as_demo(rec)
+            t0 = time.perf_counter()
+            if train:
+                key, k = jax.random.split(key)
+                state, _ = learner.train_epochs(state, memory, k, n_episodes=i + 1)
+                jax.block_until_ready(state.actor)
+            row = {"episode": i, "task": task, **nav_metrics(ep), **out,
+                   "demo_len": 0 if demo is None else len(demo["action"]), "p_tf_max": float(max(agent.p_tf)),
+                   "memory_size": int(memory.size), "episode_wall_s": ep.wall_time_s,
+                   "train_wall_s": time.perf_counter() - t0}
+            run.episodes.append(row)
+            if progress is not None:
+                progress(row)
+    finally:
+        for e in envs.values():
+            e.close()
+    run.state, run.memory, run.wall_s = state, memory, time.perf_counter() - t_run
+    return run
+
+
+# ---------------------------------------------------------------------- offline
+def merge_memories(memories: Sequence[SequenceMemory]) -> SequenceMemory:
+    """One memory holding the stored sequences of all `memories` (all of one `seq_len`)."""
+    parts = [jax.tree.map(lambda a, n=int(m.size): a[:n], m.data) for m in memories]
+    data = jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+    n = int(data.ep_len.shape[0])
+    return SequenceMemory(data, jnp.asarray(n, jnp.int32), jnp.asarray(0, jnp.int32))
+
+
+def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
+                  settings: NavSettings | None = None):
+    """A fresh learner trained for `epochs` passes over `memory` (one pass: `ceil(N / batch)`
+    minibatches, the online schedule's epoch). Returns `(learner, state, wall_s)`."""
+    settings = settings or NavSettings()
+    learner = make_learner(algo, settings)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(10_000 + seed))
+    n = int(memory.size)
+    updates = epochs * math.ceil(n / learner.config.batch_size)
+    t0 = time.perf_counter()
+    key = jax.random.PRNGKey(20_000 + seed)
+    for k in jax.random.split(key, learner.n_chunks(updates)) if updates else ():
+        state, _ = learner.train_chunk(state, memory, k)
+    jax.block_until_ready(state.actor)
+    return learner, state, time.perf_counter() - t0
+
+
+def evaluate(learner: SequenceLearner, state, tasks: Sequence[str], n_episodes: int, seed: int = 0,
+             settings: NavSettings | None = None, demos: dict | None = None) -> list[dict]:
+    """Episodes of a fixed policy with the supervisor watching (it still takes over; labels on
+    agent steps give the action error). Seeds differ from the online run's. Conditioned on
+    `demos[task]` where given, then on its own latest successful episode ("last-success")."""
+    settings = settings or NavSettings()
+    tasks = tuple(tasks)
+    envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
+    demos = dict(demos or {})
+    sup = _supervisor()
+    policy = learner.policy(state, capacity=settings.seq_len)
+    rows = []
+    try:
+        for i in range(n_episodes):
+            task = tasks[i % len(tasks)]
+            demo = None if settings.demo == "none" else demos.get(task)
+            agent = SequenceAgent(policy, demo)
+            ep = run_episode(envs[task], agent, sup, seed=500_000 + 1000 * seed + i, max_steps=settings.max_steps,
+                             on_step=agent.observe, keep_info=True)
+            out = _outcome(ep)
+            if settings.demo == "last-success" and out["success"]:
+                demos[task] = as_demo(episode_record(ep))
+            rows.append({"episode": i, "task": task, **nav_metrics(ep), **out,
+                         "p_tf_max": float(max(agent.p_tf)), "episode_wall_s": ep.wall_time_s})
+    finally:
+        for e in envs.values():
+            e.close()
+    return rows
+
+
+# ---------------------------------------------------------------------- task queue
+class _SwitchWhenDone(gym.Wrapper):
+    """Ends the episode (truncated) once the agent's `P(f_tf)` for the executed step exceeds the
+    threshold or the supervisor signals `f_s`, and says which fired."""
+
+    def __init__(self, env, agent, supervisor, threshold: float):
+        super().__init__(env)
+        self.agent, self.sup, self.threshold = agent, supervisor, threshold
+        self.fired: str | None = None
+
+    def reset(self, **kw):
+        self.fired = None
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if getattr(self.agent, "last_p_tf", 0.0) > self.threshold:
+            self.fired = "f_tf"
+        elif self.sup.task_done(obs, info):
+            self.fired = "f_s"
+        return obs, r, term, trunc or self.fired is not None, info
+
+
+def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supervisor, *, seed: int = 0,
+                   max_steps: int = MAX_STEPS, threshold: float = TF_THRESHOLD,
+                   on_step: Callable[[Step], None] | None = None) -> list[dict]:
+    """Run the tasks of `queue` (`(name, env, demo)` each) in order with one agent: each task's
+    demonstration is given to the agent (`agent.demo`, read by `SequenceAgent.reset`), and the
+    next task starts as soon as the agent raises `f_tf` (`P > threshold`) or the supervisor
+    signals `f_s`. A task that ends otherwise (failure, time limit) is reported with
+    `switched_by=None`, and the queue still moves on. `agent.observe` is called per step when
+    the agent has one."""
+    out = []
+    for i, (name, env, demo) in enumerate(queue):
+        if hasattr(agent, "demo"):
+            agent.demo = demo
+        wrapped = _SwitchWhenDone(env, agent, supervisor, threshold)
+
+        def step_hook(step, _a=agent):
+            if hasattr(_a, "observe"):
+                _a.observe(step)
+            if on_step is not None:
+                on_step(step)
+
+        ep = run_episode(wrapped, agent, supervisor, seed=seed + i, max_steps=max_steps, on_step=step_hook,
+                         keep_info=True)
+        last = ep.steps[-1]
+        out.append({"index": i, "task": name, "steps": len(ep), "switched_by": wrapped.fired,
+                    "success": bool(last.info.get("success", False)), "failure": last.info.get("failure") or None,
+                    "supervised_steps": ep.supervised_steps})
+    return out
+
+
+__all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "AlwaysSupervise", "make_learner", "make_env",
+           "episode_record", "as_demo", "nav_metrics", "expert_demo", "run_online", "merge_memories",
+           "train_offline", "evaluate", "run_task_queue", "TF_THRESHOLD"]

@@ -1,0 +1,245 @@
+"""A recording session: episodes of `run_episode` with an online learner, each episode appended
+to a Minari dataset and checkpointed as soon as it ends. `reil teleop` (a person, a window) and
+`reil record` (a simulated supervisor, no window) are both this class.
+
+The run directory is the same as `reil train`'s (run.json, metrics.jsonl, tb/, checkpoint), with
+the same counters, so `reil eval RUN_DIR` evaluates a teleop run and re-opening it resumes the
+same learner. Two ways to train:
+- "step": U/S updates after every step, inside the loop, exactly as `reil train`;
+- "background": steps are only stored; a thread (`BackgroundTrainer`) runs the U/S budget of
+  updates on a snapshot of the memory, and the acting policy is refreshed between episodes.
+  For a person in real time: the window never waits for the learner.
+Order at the end of an episode: dataset first, then checkpoint. A crash between the two leaves
+the episode in the dataset but not in the learner; resuming then records the next episode with
+the same episode index (and reset seed) again.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from reil.algorithms.config import ReILConfig
+from reil.data.buffer import ReplayBuffer, buffer_add
+from reil.data.dataset import DatasetWriter
+from reil.data.rundir import RunDir
+from reil.interaction.loop import Step, run_episode
+from reil.interaction.online import OnlineLearner, step_to_row
+from reil.interaction.seeding import StepNoise, episode_seed
+from reil.teleop.trainer import BackgroundTrainer, copy_memory
+from reil.teleop.window import TeleopQuit
+
+TRAIN_MODES = ("step", "background", "none")
+_store = jax.jit(buffer_add, donate_argnums=0)
+
+
+class ZeroAgent:
+    """An agent that proposes the zero action (navigation until its sequence learner plugs in)."""
+
+    def __init__(self, act_dim: int):
+        self.act_dim = act_dim
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return np.zeros(self.act_dim, np.float32)
+
+
+class ActorSnapshot:
+    """The acting policy on fixed actor parameters, replaced only between episodes."""
+
+    def __init__(self, learner, params):
+        self.learner, self.params = learner, params
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return np.asarray(self.learner.act(self.params, jax.numpy.asarray(obs, jax.numpy.float32)))
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    steps: list[Step]
+    quit: bool  # stopped by the person (the last step is stored as truncated)
+    dataset_index: int | None
+
+
+class Session:
+    def __init__(self, env, supervisor, *, run_dir: RunDir | None = None, dataset: DatasetWriter | None = None,
+                 train_mode: str = "step", agent=None, seed: int = 0, chunk: int = 100,
+                 snapshot_every: int = 250, max_steps: int | None = None):
+        if train_mode not in TRAIN_MODES:
+            raise ValueError(f"train mode must be one of {', '.join(TRAIN_MODES)}, got {train_mode!r}")
+        if run_dir is None and train_mode != "none":
+            raise ValueError("a learning session needs a run directory")
+        self.env, self.supervisor, self.rd, self.dataset = env, supervisor, run_dir, dataset
+        self.train_mode = train_mode
+        self.snapshot_every = snapshot_every
+        self.max_steps = max_steps
+        self.online: OnlineLearner | None = None
+        self.trainer: BackgroundTrainer | None = None
+        self.counters = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0,
+                         "success": False, "pretrain_steps": 0, "background_updates": 0}
+        self.rates: list[float] = []
+        self.seed = seed
+        self.config: ReILConfig | None = None
+        if run_dir is not None:
+            self._load_learner()
+        act_dim = int(np.prod(env.action_space.shape))
+        self.agent = agent if agent is not None else (self._acting_policy() if self.online else ZeroAgent(act_dim))
+        self.noise = StepNoise(self.seed, act_dim, start=self.counters["env_steps"])
+        self.noise_std = self.config.exploration_noise if self.config is not None else 0.0
+        self._t_start = time.perf_counter() - self.counters["wall_time_s"]
+
+    # ----------------------------------------------------------------- learner
+    def _load_learner(self) -> None:
+        from reil.interaction.train import make_learner
+
+        run = self.rd.run
+        self.config = ReILConfig.from_dict(run["config"])
+        self.seed = int(run["seed"])
+        learner = make_learner(self.config, self.env)
+        online = OnlineLearner(learner, self.seed)
+        if self.rd.checkpoint_path.exists():
+            (state, buffer), counters = self.rd.load_checkpoint((online.state, online.buffer))
+            dev = lambda t: jax.tree.map(jax.numpy.asarray, t)  # noqa: E731
+            online = OnlineLearner(learner, self.seed, state=dev(state), buffer=ReplayBuffer(*dev(buffer)),
+                                   env_steps=counters["env_steps"])
+            self.counters.update(counters)
+            self.rd.truncate_metrics(self.counters["episodes"])
+            self.rates = [m["supervised_steps"] / max(m["length"], 1) for m in self.rd.read_metrics()]
+        self.online = online
+        if self.train_mode == "background":
+            self.trainer = BackgroundTrainer(learner, online.state, self.seed,
+                                             updates_done=self.counters.get("background_updates", 0), chunk=self._chunk())
+            self._feed()
+
+    def _chunk(self) -> int:
+        return max(1, min(100, self.config.updates_per_step * 2)) if self.config.updates_per_step else 1
+
+    def _acting_policy(self):
+        if self.train_mode == "background":
+            return ActorSnapshot(self.online.learner, self.online.state.actor)
+        return self.online.policy
+
+    def _feed(self) -> None:
+        rows = min(self.online.env_steps, self.config.buffer_capacity)
+        self.trainer.feed(copy_memory(self.online.buffer), rows, self.online.env_steps)
+
+    def _observe(self, step: Step) -> None:
+        if self.online is None or self.train_mode == "none":
+            return
+        if self.train_mode == "step":
+            self.online.observe(step)
+            return
+        self.online.buffer = _store(self.online.buffer, step_to_row(step))
+        self.online.env_steps += 1
+        if self.online.env_steps % self.snapshot_every == 0:
+            self._feed()
+
+    # ----------------------------------------------------------------- episodes
+    def run_one(self, on_step=None) -> EpisodeResult:
+        """One episode (or the part of it before the person quit); raises nothing on quit."""
+        index = self.counters["episodes"]
+        seed = episode_seed(self.seed, index)
+        if self.trainer is not None:
+            self.agent.params = self.trainer.state.actor
+        steps: list[Step] = []
+
+        def _on_step(s: Step) -> None:
+            steps.append(s)
+            self._observe(s)
+            if on_step is not None:
+                on_step(s)
+
+        quit_ = False
+        try:
+            run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
+                        noise_std=self.noise_std, max_steps=self.max_steps, on_step=_on_step)
+        except TeleopQuit:
+            quit_ = True
+        ds_index = None
+        if steps:
+            if self.dataset is not None:
+                ds_index = self.dataset.append_episode(steps, seed, truncate_last=quit_)
+            self._finish_episode(index, steps, quit_)
+        return EpisodeResult(index, steps, quit_, ds_index)
+
+    def _finish_episode(self, index: int, steps: list[Step], quit_: bool) -> None:
+        c = self.counters
+        f_demo = np.array([s.f_demo for s in steps], np.int8)
+        sup = int(f_demo.sum())
+        c["episodes"] += 1
+        c["env_steps"] += len(steps)
+        c["supervised_steps"] += sup
+        c["wall_time_s"] = time.perf_counter() - self._t_start
+        self.rates.append(sup / len(steps))
+        if self.rd is None:
+            return
+        from reil.metrics.episode import cartpole_success
+        from reil.tasks import TASKS
+
+        task = TASKS.get(self.rd.run.get("task"))
+        if task is not None and task.success_len is not None and cartpole_success(f_demo, task.success_len):
+            c["success"] = True
+        if self.trainer is not None:
+            self._feed()
+            self.online.state = self.trainer.state
+            c["background_updates"] = self.trainer.updates_done
+        if self.online is not None and not self.online.all_finite():
+            from reil.interaction.train import TrainingDiverged
+
+            raise TrainingDiverged(f"a loss became NaN/inf during episode {index}; the last good checkpoint is kept")
+        from reil.metrics.episode import agent_segment_lengths
+
+        metrics = self._metrics()
+        self.rd.append_metrics({
+            "episode": index, "length": len(steps), "supervised_steps": sup,
+            "agent_segments": agent_segment_lengths(f_demo), "env_steps_total": c["env_steps"],
+            "supervised_steps_total": c["supervised_steps"], "wall_time_s": c["wall_time_s"],
+            "terminated": bool(steps[-1].terminated), "cut_by_budget": False, "stopped_by_person": quit_, **metrics})
+        self.rd.log_scalars({"charts/episode_length": len(steps), "charts/supervised_steps": sup,
+                             "charts/intervention_rate": sup / len(steps),
+                             "charts/supervised_steps_total": c["supervised_steps"], **metrics}, c["env_steps"])
+        self.rd.save_checkpoint((self.online.state, self.online.buffer), c)
+
+    def _metrics(self) -> dict:
+        if self.trainer is not None:
+            return {k: float(v) for k, v in self.trainer.metrics.items()}
+        return self.online.scalar_metrics() if self.online is not None else {}
+
+    def learner_status(self) -> str:
+        if self.trainer is not None:
+            return f"learner: {self.trainer.updates_done} updates ({self.trainer.pending} pending)"
+        if self.online is not None and self.train_mode == "step":
+            return f"learner: {self.config.updates_per_step} updates/step"
+        return "learner: off"
+
+    def close(self) -> None:
+        try:
+            if self.trainer is not None:
+                self.trainer.stop()
+        finally:
+            if self.rd is not None:
+                self.rd.close()
+            self.supervisor.close()
+            self.env.close()
+
+
+def open_run(task: str, algo: str, seed: int, run_dir, overrides: dict | None = None) -> tuple[RunDir, bool]:
+    """The run directory to continue (it exists: same learner) or a new one; returns (rd, resumed)."""
+    from pathlib import Path
+
+    from reil.interaction.train import new_run
+
+    if run_dir is not None and (Path(run_dir) / "run.json").exists():
+        rd = RunDir.open(run_dir)
+        if rd.run.get("task") != task:
+            raise ValueError(f"run directory {run_dir} holds task {rd.run.get('task')!r}, not {task!r}")
+        return rd, True
+    return new_run(task, algo, seed, run_dir, overrides), False

@@ -1,0 +1,148 @@
+"""The vectorised CartPole benchmark reproduces `reil train` step for step (SPEC 3 protocol).
+
+The single run is the real thing (`new_run` + `train`, its metrics rows and checkpoint); the
+vectorised side is `reil.bench.cartpole.run_algo`, seeds batched with `vmap`.
+"""
+import argparse
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from reil.bench import cartpole as bench
+from reil.bench import report
+from reil.interaction.online import OnlineLearner
+from reil.interaction.train import make_learner, new_run, train
+
+
+def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None):
+    """`reil train cartpole` for one seed: metrics rows and the checkpointed (state, memory)."""
+    import gymnasium as gym
+
+    from reil.algorithms.config import make_config
+
+    rd = new_run("cartpole", "reil", seed, tmp_path / f"s{seed}-{stop_after_episodes}", overrides, budget)
+    train(rd, progress=False, stop_after_episodes=stop_after_episodes)
+    learner = make_learner(make_config("reil", "cartpole", **overrides), gym.make("reil/ContinuousCartPole-v0"))
+    fresh = OnlineLearner(learner, seed)
+    (state, buffer), counters = rd.load_checkpoint((fresh.state, fresh.buffer))
+    return rd.read_metrics(), state, buffer, counters
+
+
+def seed_slice(tree, i):
+    return jax.tree.map(lambda x: np.asarray(x)[i] if np.ndim(x) > 0 else np.asarray(x), tree)
+
+
+def episode_f_demo(log, i):
+    """Per-episode f_demo arrays of seed `i` from the vectorised per-step log."""
+    a = np.asarray(log.active)[:, i]
+    f, last = np.asarray(log.f_demo)[a, i], np.asarray(log.last)[a, i]
+    return np.split(f, np.flatnonzero(last)[:-1] + 1)
+
+
+def assert_same_rows(vec_buffer, loop_buffer, n):
+    """The two replay memories hold the same transitions (the interaction trajectories).
+
+    Who acted and when episodes ended must be identical; the states agree to float32 rounding
+    at first and then drift: XLA's and NumPy's float32 differ by ulps (FMA contraction, sin/cos,
+    matmul order) and the cart-pole amplifies them (about 1e-3 after 200 steps)."""
+    for k in ("f_demo", "f_demo_next", "terminated", "r_task"):
+        np.testing.assert_array_equal(vec_buffer.data._asdict()[k][:n], loop_buffer.data._asdict()[k][:n], err_msg=k)
+    for k in ("obs", "action", "next_obs"):
+        a, b = vec_buffer.data._asdict()[k][:n], loop_buffer.data._asdict()[k][:n]
+        np.testing.assert_allclose(a[:50], b[:50], atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(a, b, atol=2e-2, err_msg=k)
+    assert int(vec_buffer.size) == int(loop_buffer.size) == n
+
+
+def test_vectorised_rollout_equals_single_run_without_learning(tmp_path):
+    seeds, budget, overrides = [0, 1], 250, {"updates_per_step": 0}
+    vec = bench.run_algo("reil", seeds, budget, chunk=128, overrides=overrides, keep_state=True)
+    for i, seed in enumerate(seeds):
+        rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides)
+        run = vec["runs"][i]
+        assert run["episode_lengths"] == [r["length"] for r in rows]
+        assert run["episode_supervised_steps"] == [r["supervised_steps"] for r in rows]
+        assert [report_segments(f) for f in episode_f_demo(vec["log"], i)] == [r["agent_segments"] for r in rows]
+        assert (run["env_steps"], run["supervised_steps"], run["episodes"], run["success"]) == (
+            counters["env_steps"], counters["supervised_steps"], counters["episodes"], counters["success"])
+        assert_same_rows(seed_slice(vec["state"].buffer, i), buffer, budget)
+
+
+def report_segments(f_demo):
+    from reil.metrics.episode import agent_segment_lengths
+
+    return agent_segment_lengths(f_demo)
+
+
+def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_frozen(tmp_path):
+    """Paper updates (50 per step) on; a short success length makes seed 1 finish after its first
+    episode (masked, then taken out of the batch) while seed 0 learns on for 181 steps. Each seed
+    must end where `reil train` stops after the same number of episodes: same trajectory, update
+    count, and parameters equal within float32 tolerance."""
+    seeds, budget, success_len, overrides = [0, 1], 200, 30, {}
+    vec = bench.run_algo("reil", seeds, budget, chunk=50, overrides=overrides,
+                         success_len=success_len, keep_state=True)
+    runs = vec["runs"]
+    assert [r["env_steps"] for r in runs] == [181, 37] and vec["batch_sizes"] == [2, 1], "setup changed"
+    for i, seed in enumerate(seeds):
+        run = runs[i]
+        rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides,
+                                                   stop_after_episodes=run["episodes"])
+        assert run["episode_lengths"] == [r["length"] for r in rows]
+        assert run["episode_supervised_steps"] == [r["supervised_steps"] for r in rows]
+        # success as `reil train` would judge it with this success length: only in the last episode
+        hits = [max(r["agent_segments"], default=0) >= success_len for r in rows]
+        assert run["success"] == any(hits) and (not any(hits) or hits.index(True) == len(rows) - 1)
+        assert_same_rows(seed_slice(vec["state"].buffer, i), buffer, run["env_steps"])
+        got = seed_slice(vec["state"].learner, i)
+        assert int(got.step) == int(state.step)
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4, err_msg=name),
+                         getattr(got, name), getattr(state, name))
+
+
+def test_bench_writes_results_table_and_figure(tmp_path):
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    out = tmp_path / "out"
+    args = p.parse_args(["--seeds", "2", "--algos", "reil,hg-dagger", "--budget", "120", "--chunk", "50",
+                         "--set", "updates_per_step=0", "--out", str(out), "--no-progress"])
+    summary = bench.run(args)
+    json.dumps(summary)  # the CLI prints it
+    assert set(summary["algos"]) == {"reil", "hg-dagger"}
+    res = json.loads((out / report.RESULTS_FILE).read_text())
+    assert {"command", "machine", "wall_time_s"} <= set(res["meta"])
+    assert len(res["runs"]) == 4
+    for r in res["runs"]:
+        assert {"algo", "seed", "success", "supervised_steps", "env_steps", "episodes", "wall_time_s"} <= set(r)
+        assert r["env_steps"] == 120 and sum(r["episode_lengths"]) == 120
+        assert sum(r["episode_supervised_steps"]) == r["supervised_steps"]
+    assert [(t["a"], t["b"]) for t in res["welch_tests"]] == [("reil", "hg-dagger")]
+    table = (out / report.TABLE_FILE).read_text()
+    assert "270.7 (53.21)" in table and "251.6 (45.144)" in table and "0/2" in table
+    assert (out / report.FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_welch_tests_and_summary_use_successful_runs_only():
+    runs = ([{"algo": "a", "seed": i, "success": True, "supervised_steps": s, "env_steps": 10, "episodes": 1}
+             for i, s in enumerate([10, 12, 14])]
+            + [{"algo": "a", "seed": 9, "success": False, "supervised_steps": 999, "env_steps": 10, "episodes": 1}]
+            + [{"algo": "b", "seed": i, "success": True, "supervised_steps": s, "env_steps": 10, "episodes": 1}
+               for i, s in enumerate([20, 25, 30])])
+    from scipy import stats
+
+    s = report.summary(runs)
+    assert (s["a"]["success"], s["a"]["n"], s["a"]["supervised_mean"]) == (3, 4, 12.0)
+    (t,) = report.welch_tests(runs)
+    ref = stats.ttest_ind([10, 12, 14], [20, 25, 30], equal_var=False)
+    assert t["t"] == pytest.approx(ref.statistic) and t["p"] == pytest.approx(ref.pvalue)
+
+
+def test_performance_curve_is_trailing_moving_average_over_episodes():
+    run = {"episode_lengths": [10, 20, 30] + [40] * 10, "episode_supervised_steps": [5, 5, 0] + [1] * 10}
+    x, y = report.performance_curve(run, n=10)
+    assert x[:3].tolist() == [5, 10, 10]
+    assert y[:3].tolist() == [10, 15, 20]
+    assert y[-1] == 40 and y[10] == pytest.approx((20 + 30 + 8 * 40) / 10)

@@ -1,0 +1,179 @@
+"""The navigation protocol (reil.interaction.nav_online, reil bench nav, reil run): the sequence
+agent adapter, online and offline runs, the task queue and the bench's files. Tiny models and
+8-step episodes keep it fast; one learner configuration is shared so that it compiles once."""
+import argparse
+import json
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+
+from reil.algorithms.sequence import model_inputs, pack_sequence, stack_sequences
+from reil.interaction.loop import run_episode
+from reil.interaction.nav_online import (
+    NavSettings, SequenceAgent, episode_record, evaluate, make_learner, run_online, run_task_queue, train_offline,
+)
+from reil.metrics.nav import METRICS
+from reil.supervisors.base import Supervisor
+
+TINY = NavSettings(latent=8, tc_length=4, tc_filters=4, critic_hidden=8, batch_size=2, epochs_per_episode=1,
+                   chunk_blocks=1, max_steps=8)
+
+
+class FakeNavEnv(gym.Env):
+    """Random camera frames, the nav action box, `success` after `success_at` steps."""
+
+    def __init__(self, success_at: int | None = None):
+        self.observation_space = gym.spaces.Box(0, 255, (30, 40, 3), np.uint8)
+        self.action_space = gym.spaces.Box(np.array([-0.1, -0.4], np.float32), np.array([0.1, 0.4], np.float32))
+        self.success_at = success_at
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {"success": False, "failure": None, "t": 0}
+
+    def _obs(self):
+        return self.np_random.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+
+    def step(self, action):
+        self.t += 1
+        ok = self.success_at is not None and self.t >= self.success_at
+        return self._obs(), 1.0, ok, self.t >= 75, {"success": ok, "failure": None, "t": self.t}
+
+
+class ScriptedSupervisor(Supervisor):
+    """Drives at the steps in `control`; `f_s` from step `done_at` on (by `info['t']`)."""
+
+    def __init__(self, control=(), done_at=None):
+        self.control, self.done_at = set(control), done_at
+
+    def reset(self, obs, info=None):
+        pass
+
+    def wants_control(self, obs, info=None):
+        return info["t"] in self.control
+
+    def act(self, obs, info=None):
+        return np.array([0.05, -0.3], np.float32)
+
+    def label(self, obs, info=None):
+        return np.array([0.05, -0.3], np.float32)
+
+    def task_done(self, obs, info=None):
+        return self.done_at is not None and info["t"] >= self.done_at
+
+
+@pytest.fixture(scope="module")
+def online_run():
+    rows = []
+    run = run_online("reil", ["oa"], 2, seed=0, settings=TINY, progress=rows.append)
+    return run, rows
+
+
+def test_adapter_feeds_previous_steps_controller_and_matches_the_full_pass():
+    learner = make_learner("reil", NavSettings(**{**TINY.to_dict(), "prev_action": True}))
+    state = jax.jit(learner.init)(jax.random.PRNGKey(3))
+    rng = np.random.default_rng(0)
+    demo = dict(obs=rng.integers(0, 256, (3, 30, 40, 3), dtype=np.uint8),
+                action=rng.uniform(-0.1, 0.1, (3, 2)).astype(np.float32), f_demo=np.array([1.0, 0.0, 1.0]))
+    agent = SequenceAgent(learner.policy(state, capacity=TINY.seq_len), demo)
+    ep = run_episode(FakeNavEnv(), agent, ScriptedSupervisor(control={2, 3, 5}), seed=1, max_steps=8,
+                     on_step=agent.observe)
+    f_demo = ep.f_demo.astype(float)
+    np.testing.assert_array_equal(f_demo, [0, 0, 1, 1, 0, 1, 0, 0])
+    np.testing.assert_array_equal(agent.fed, np.concatenate([[0.0], f_demo[:-1]]))
+
+    seq = pack_sequence(demo, episode_record(ep), TINY.seq_len)
+    batch = jax.tree.map(jax.numpy.asarray, stack_sequences([seq]))
+    inp = model_inputs(batch, prev_action=True)
+    a_full, _ = learner.pi(state.actor, inp)
+    frames = slice(3, 3 + len(ep))
+    np.testing.assert_allclose(np.asarray(inp.f_demo_prev[0, frames]), agent.fed)
+    np.testing.assert_allclose(np.asarray(a_full[0, frames]), np.stack([s.agent_action for s in ep.steps]),
+                               atol=1e-5)
+
+
+def test_adapter_without_observe_would_see_every_step_as_agent_driven():
+    learner = make_learner("reil", TINY)
+    state = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    agent = SequenceAgent(learner.policy(state, capacity=TINY.seq_len))
+    run_episode(FakeNavEnv(), agent, ScriptedSupervisor(control={1, 2}), seed=0, max_steps=5)
+    assert agent.fed == [0.0] * 5
+
+
+def test_online_run_records_the_nav_metrics_per_episode_and_the_memory_grows(online_run):
+    run, rows = online_run
+    assert len(run.episodes) == 2 and rows == run.episodes
+    for r in rows:
+        assert set(METRICS) <= set(r)
+        assert {"task", "success", "failure", "p_tf_max", "memory_size", "train_wall_s"} <= set(r)
+        assert 1 <= r["episode_length"] <= TINY.max_steps
+        assert 0 <= r["supervised_steps"] <= r["episode_length"]
+    assert [r["memory_size"] for r in rows] == [1, 2]
+    assert int(run.memory.size) == 2
+
+
+def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_four_metrics(online_run):
+    run, _ = online_run
+    learner, state, wall = train_offline("reil", run.memory, epochs=1, seed=0, settings=TINY)
+    assert wall >= 0.0 and not jax.tree.all(jax.tree.map(lambda a, b: bool(np.all(a == b)), state.actor,
+                                                        jax.jit(learner.init)(jax.random.PRNGKey(10_000)).actor))
+    rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
+    assert len(rows) == 1 and set(METRICS) <= set(rows[0])
+
+
+class ScriptedTfAgent:
+    """Raises f_tf (P = 0.9) from its `tf_at`-th act of an episode on; remembers its demo."""
+
+    def __init__(self, tf_at):
+        self.tf_at, self.demo, self.demos_seen = tf_at, None, []
+
+    def reset(self):
+        self.n, self.last_p_tf = 0, 0.0
+        self.demos_seen.append(self.demo)
+
+    def act(self, obs):
+        self.n += 1
+        self.last_p_tf = 0.9 if self.n >= self.tf_at else 0.1
+        return np.zeros(2, np.float32)
+
+
+def test_task_queue_moves_to_the_next_task_when_f_tf_or_f_s_fires():
+    agent = ScriptedTfAgent(tf_at=3)
+    queue = [("oa", FakeNavEnv(), {"name": "demo-oa"}), ("th", FakeNavEnv(), {"name": "demo-th"})]
+    rows = run_task_queue(queue, agent, ScriptedSupervisor(done_at=99))
+    assert [(r["task"], r["steps"], r["switched_by"]) for r in rows] == [("oa", 3, "f_tf"), ("th", 3, "f_tf")]
+    assert [d["name"] for d in agent.demos_seen] == ["demo-oa", "demo-th"]
+
+    rows = run_task_queue(queue, ScriptedTfAgent(tf_at=99), ScriptedSupervisor(done_at=2))
+    assert [(r["steps"], r["switched_by"]) for r in rows] == [(2, "f_s"), (2, "f_s")]
+
+    rows = run_task_queue(queue[:1], ScriptedTfAgent(tf_at=99), ScriptedSupervisor(), max_steps=4)
+    assert rows[0]["switched_by"] is None and rows[0]["steps"] == 4
+
+
+def test_bench_nav_writes_results_json_and_table_with_the_papers_rows(tmp_path):
+    from reil.bench import nav
+
+    p = argparse.ArgumentParser()
+    nav.add_arguments(p)
+    args = p.parse_args(["--task", "oa", "--mode", "offline", "--algos", "reil,reil", "--episodes", "2",
+                         "--latent", "8", "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8",
+                         "--batch", "2", "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
+                         "--offline-epochs", "1", "--eval-episodes", "2", "--out", str(tmp_path),
+                         "--no-progress"])
+    out = nav.run(args)
+    res = json.loads((tmp_path / nav.RESULTS_FILE).read_text())
+    assert set(res) == {"meta", "summary", "tests", "runs"}
+    assert res["meta"]["paper_protocol"] is False and res["meta"]["settings"]["tc_length"] == 4
+    assert set(res["summary"]) == {"online", "offline"} and set(METRICS) <= set(res["summary"]["online"]["reil"])
+    assert {r["mode"] for r in res["runs"]} == {"online", "offline"}
+    assert all(set(METRICS) <= set(e) for r in res["runs"] for e in r["episodes"])
+    assert {"mode", "a", "b", "metric", "n_a", "n_b", "t", "p"} == set(res["tests"][0])
+    table = (tmp_path / nav.TABLE_FILE).read_text()
+    assert "Reduced protocol" in table and "| OA | online | ReIL | paper | 0.290 (0.061)" in table
+    assert "| OA | offline | ReIL | ours |" in table
+    assert (tmp_path / nav.FIGURE_FILE).stat().st_size > 0
+    assert out["summary"]["offline"]["reil"]["episode_length"] is not None

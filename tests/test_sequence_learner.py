@@ -1,0 +1,189 @@
+"""ReIL on sequences: per-frame flags and targets, masking, the epoch schedule, the acting policy,
+and a learning check where the demonstration is what tells the task apart."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reil.algorithms.config import make_config
+from reil.algorithms.sequence import (
+    SequenceLearner, SequencePolicy, epoch_updates, frame_targets, model_inputs, pack_sequence, segment_masks,
+    sequence_memory_add, sequence_memory_init, stack_sequences,
+)
+
+GAMMA = 0.95
+SEQ_LEN = 10
+
+
+@pytest.fixture(scope="module")
+def learner():
+    config = make_config("reil", "nav", batch_size=4, target_noise=0.0)
+    return SequenceLearner(config, obs_shape=(3,), act_dim=2, latent=8, tc_length=4, tc_filters=4,
+                           critic_hidden=8, prev_action=True, chunk_blocks=2)
+
+
+@pytest.fixture(scope="module")
+def state(learner):
+    return jax.jit(learner.init)(jax.random.PRNGKey(0))
+
+
+def hand_built(terminated_end: bool, seed=0):
+    """Demo of 2 frames; episode of 6 with a take-over at frame 2 and a hand-back at frame 4."""
+    rng = np.random.default_rng(seed)
+    demo = dict(obs=rng.normal(size=(2, 3)), action=rng.uniform(-0.1, 0.1, (2, 2)))
+    T = 6
+    r_task = np.ones(T, np.float32)
+    term = np.zeros(T, np.float32)
+    if terminated_end:
+        r_task[-1], term[-1] = 2.0 / (1.0 - GAMMA), 1.0
+    ep = dict(obs=rng.normal(size=(T + 1, 3)), action=rng.uniform(-0.1, 0.1, (T, 2)), r_task=r_task,
+              terminated=term, f_demo=np.array([0, 0, 1, 1, 0, 0], np.float32), f_s=term.copy())
+    return pack_sequence(demo, ep, SEQ_LEN)
+
+
+def batch_of(*seqs):
+    return jax.tree.map(jnp.asarray, stack_sequences(list(seqs)))
+
+
+def test_pack_sequence_puts_demo_then_episode_then_bootstrap_frame():
+    seq = hand_built(False)
+    assert (int(seq.demo_len), int(seq.ep_len)) == (2, 6)
+    np.testing.assert_array_equal(seq.f_demo, [1, 1, 0, 0, 1, 1, 0, 0, 0, 0])
+    assert np.any(seq.obs[8] != 0) and np.all(seq.obs[9] == 0)  # s_{T+1} after the episode, then padding
+    with pytest.raises(ValueError):
+        pack_sequence(None, dict(obs=np.zeros((10, 3)), action=np.zeros((10, 2)), r_task=np.zeros(10),
+                                 terminated=np.zeros(10), f_demo=np.zeros(10)), SEQ_LEN)
+
+
+def test_f_demo_next_shifts_within_episode_and_repeats_on_the_last_frame(learner):
+    ft = frame_targets(batch_of(hand_built(False)), learner.config)
+    ep = slice(2, 8)
+    np.testing.assert_array_equal(ft.ep_mask[0], [0, 0, 1, 1, 1, 1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(ft.f_demo_next[0, ep], [0, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(ft.flags.omega_int[0, ep], [0, 1, 0, 0, 0, 0])  # hand-back is no cut
+    inp = model_inputs(batch_of(hand_built(False)), prev_action=True)
+    np.testing.assert_array_equal(inp.t[0, :8], [1, 2, 1, 2, 3, 4, 5, 6])
+    np.testing.assert_array_equal(inp.f_demo_prev[0, :8], [1, 1, 0, 0, 0, 1, 1, 0])
+    np.testing.assert_array_equal(inp.prev_action[0, 2], [0, 0])  # the episode does not inherit the demo's action
+
+
+@pytest.mark.parametrize("terminated_end", [False, True])
+def test_target_is_exactly_r_int_without_bootstrap_at_takeover(learner, state, terminated_end):
+    batch = batch_of(hand_built(terminated_end))
+    y, ft = learner.critic_targets(state, batch, jax.random.PRNGKey(1))
+    c = learner.config
+    a_next, _ = learner.pi(state.actor_target, model_inputs(batch, True))
+    q_next = np.asarray(jnp.min(learner.q(state.critic_target, model_inputs(batch, True), a_next), axis=0))[0]
+    y = np.asarray(y)[0]
+    assert np.all(q_next[3:9] != 0)
+    assert y[3] == c.r_int == 0.0  # frame 1 of the episode: the agent's last step before the take-over
+    for i in (2, 4, 5, 6):  # agent, supervisor, the hand-back step, agent: all bootstrap
+        np.testing.assert_allclose(y[i], 1.0 + GAMMA * q_next[i + 1], rtol=1e-6)
+    if terminated_end:
+        assert y[7] == np.float32(2.0 / (1.0 - GAMMA))  # task end: no bootstrap
+    else:  # time-limit truncation bootstraps from s_{T+1}, the frame after the episode
+        np.testing.assert_allclose(y[7], 1.0 + GAMMA * q_next[8], rtol=1e-6)
+
+
+def test_demonstration_and_padding_frames_get_no_loss(learner, state):
+    batch = batch_of(hand_built(False), hand_built(True, seed=1))
+    key = jax.random.PRNGKey(2)
+
+    def losses(b):
+        return (learner.critic_loss(state.critic, state, b, key)[0],
+                learner.actor_loss(state.actor, state.critic, b, True)[0])
+
+    base = losses(batch)
+    # Labels outside the episode: all demo rewards/terminations/f_s, the demo's last action (the
+    # episode starts from a zero previous action, so it is no input) and everything in the padding.
+    outside = jnp.asarray([1, 1, 0, 0, 0, 0, 0, 0, 1, 1], jnp.float32)[None]
+    moved = batch._replace(r_task=batch.r_task + 5.0 * outside, terminated=batch.terminated + outside,
+                           f_s=jnp.where(outside > 0, 1.0 - batch.f_s, batch.f_s),
+                           action=batch.action.at[:, 1].add(0.05).at[:, 8:].add(0.05))
+    np.testing.assert_allclose(losses(moved), base, rtol=1e-6)
+    inside = batch._replace(r_task=batch.r_task.at[:, 4].add(5.0), f_s=batch.f_s.at[:, 4].set(1.0))
+    assert all(a != b for a, b in zip(losses(inside), base))
+
+
+def test_epoch_schedule_scales_with_stored_episodes():
+    c = make_config("reil", "nav")  # 10 epochs per episode, batch 32
+    assert [epoch_updates(n, c) for n in (0, 1, 32, 33, 100)] == [0, 10, 10, 20, 40]
+    assert epoch_updates(50, make_config("reil", "cartpole")) == 0  # step-based schedule instead
+
+
+def test_training_runs_whole_chunks_without_recompiling_per_episode(learner, state):
+    mem = sequence_memory_init(8, SEQ_LEN, (3,), 2)
+    for i in range(3):
+        mem = sequence_memory_add(mem, jax.tree.map(jnp.asarray, hand_built(i % 2 == 0, seed=i)))
+    cache_before = SequenceLearner.train_chunk._cache_size()
+    st, total = state, 0
+    for n_episodes in (1, 3, 5):
+        st, metrics = learner.train_epochs(st, mem, jax.random.PRNGKey(n_episodes), n_episodes)
+        total += learner.n_chunks(epoch_updates(n_episodes, learner.config)) * learner.chunk_blocks * 2
+    assert SequenceLearner.train_chunk._cache_size() == cache_before + 1
+    # 10 epochs x ceil(n / batch 4) updates, rounded up to chunks of 2 blocks x 2 critic updates
+    assert int(st.step) == total == 12 + 12 + 20
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    leaf = lambda p: np.asarray(jax.tree.leaves(p)[0])  # noqa: E731
+    assert not np.allclose(leaf(st.actor), leaf(state.actor))
+    assert not np.allclose(leaf(st.critic_target), leaf(state.critic_target))
+    assert not np.allclose(leaf(st.critic_target), leaf(st.critic))  # Polyak, not a copy
+
+
+def test_acting_policy_equals_full_pass_across_resets(learner, state):
+    policy = SequencePolicy(learner.actor_net, state.actor, capacity=16)
+    for seed in (3, 4):
+        seq = hand_built(seed == 3, seed=seed)
+        demo = dict(obs=seq.obs[:2], action=seq.action[:2], f_demo=seq.f_demo[:2])
+        if seed == 4:
+            demo = dict(obs=seq.obs[:1], action=seq.action[:1])  # a different demo length after the reset
+            seq = pack_sequence(demo, dict(obs=seq.obs[2:9], action=seq.action[2:8], r_task=seq.r_task[2:8],
+                                           terminated=seq.terminated[2:8], f_demo=seq.f_demo[2:8]), SEQ_LEN)
+        d = int(seq.demo_len)
+        a_full, tf_full = learner.pi(state.actor, model_inputs(batch_of(seq), True))
+        policy.reset(demo)
+        for i in range(int(seq.ep_len)):
+            f_prev = seq.f_demo[d + i - 1] if i else 0.0
+            a, p_tf = policy.act(seq.obs[d + i], f_prev, prev_action=seq.action[d + i - 1] if i else None)
+            np.testing.assert_allclose(a, a_full[0, d + i], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(p_tf, jax.nn.sigmoid(tf_full[0, d + i]), rtol=1e-5, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- learning check
+def two_way_task(rng, n, with_demo):
+    """The supervisor wants `a = 0.5 s`, `s = +-1` drawn per episode; episode frames are noise.
+
+    Only the demonstration (frames whose first feature has the sign of `s`) reveals `s`.
+    """
+    seqs, labels = [], []
+    for _ in range(n):
+        s = rng.choice([-1.0, 1.0])
+        demo = dict(obs=np.stack([s * 0.5 + 0.1 * rng.normal(size=4), rng.normal(size=4)], -1),
+                    action=np.full((4, 1), 0.5 * s)) if with_demo else None
+        T = 6
+        ep = dict(obs=rng.normal(size=(T, 2)) * [0.5, 1.0], action=np.full((T, 1), 0.5 * s),
+                  r_task=np.ones(T), terminated=np.eye(T)[-1], f_demo=np.ones(T), f_s=np.eye(T)[-1])
+        seqs.append(pack_sequence(demo, ep, 12))
+        labels.append(0.5 * s)
+    return jax.tree.map(jnp.asarray, stack_sequences(seqs)), np.asarray(labels)
+
+
+def test_demonstration_lets_the_model_imitate_what_the_task_wants():
+    config = make_config("hg-dagger", "nav", batch_size=16, actor_lr=3e-3, actor_weight_decay=0.0)
+    lrn = SequenceLearner(config, obs_shape=(2,), act_dim=1, low=(-1.0,), high=(1.0,), latent=16, tc_length=4,
+                          tc_filters=8, chunk_blocks=60)
+    errors = {}
+    for with_demo in (True, False):
+        rng = np.random.default_rng(0)
+        train, _ = two_way_task(rng, 64, with_demo)
+        mem = sequence_memory_init(64, 12, (2,), 1)
+        mem = mem._replace(data=train, size=jnp.asarray(64, jnp.int32))
+        st = jax.jit(lrn.init)(jax.random.PRNGKey(0))
+        for k in jax.random.split(jax.random.PRNGKey(1), 5):
+            st, _ = lrn.train_chunk(st, mem, k)
+        test, _ = two_way_task(rng, 64, with_demo)
+        a, _ = lrn.pi(st.actor, model_inputs(test, False))
+        _, m = segment_masks(test.demo_len, test.ep_len, 12)
+        errors[with_demo] = float(jnp.sum(m * (a[..., 0] - test.action[..., 0]) ** 2) / jnp.sum(m))
+    assert errors[False] > 0.2  # without the demonstration the best guess is a = 0 (MSE 0.25)
+    assert errors[True] < 0.05, errors

@@ -1,0 +1,202 @@
+"""The human in the loop: scripted keyboard / gamepad events drive the recorded f_demo, and the
+window keeps drawing while the learner trains."""
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pygame
+import pytest
+
+import reil  # noqa: F401
+from reil.data.dataset import DatasetWriter, load_transitions
+from reil.supervisors.human import (CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor,
+                                    KeyboardTeleop)
+from reil.teleop.session import Session
+from reil.teleop.window import CARTPOLE_SCENE, PacedEnv, TeleopWindow, cartpole_scene
+
+FAST = 40.0  # x real time: 2000 Hz, the test runs in a blink but still goes through the window
+
+
+def key(kind, k):
+    return pygame.event.Event(kind, key=k, mod=0, unicode="", scancode=0)
+
+
+def joy(kind, **kw):
+    return pygame.event.Event(kind, joy=0, instance_id=0, **kw)
+
+
+def make_session(tmp_path, devices, script, max_steps):
+    """A paced CartPole session whose `script[t]` events are posted once step t is final."""
+    human = HumanSupervisor(devices)
+    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    pygame.event.clear()
+    inner = gym.make("reil/ContinuousCartPole-v0")
+    ds = DatasetWriter.open(tmp_path / "ds", inner, "cartpole")
+    env = PacedEnv(inner, window, 50.0, FAST)
+    session = Session(env, human, dataset=ds, train_mode="none", max_steps=max_steps)
+
+    def on_step(s):
+        for e in script.get(len(steps), []):
+            pygame.event.post(e)
+        steps.append(s)
+
+    steps: list = []
+    return session, window, ds, on_step
+
+
+def test_keyboard_takeover_steer_and_release_give_exactly_those_f_demo_steps(tmp_path):
+    # events posted after step t are read while step t+1 waits for its tick, so they decide
+    # step t+2: Space down after step 2 and up after step 6 -> steps 4..7 supervised, and the
+    # left arrow held after step 3 and released after step 4 -> full force left on step 5 only
+    script = {2: [key(pygame.KEYDOWN, pygame.K_SPACE)], 3: [key(pygame.KEYDOWN, pygame.K_LEFT)],
+              4: [key(pygame.KEYUP, pygame.K_LEFT)], 6: [key(pygame.KEYUP, pygame.K_SPACE)]}
+    session, window, ds, on_step = make_session(tmp_path, [KeyboardTeleop(CARTPOLE_CONTROLS)], script, 10)
+    r = session.run_one(on_step)
+    window.close()
+    assert len(r.steps) == 10
+    expected = np.zeros(10, np.int8)
+    expected[4:8] = 1
+    tr = load_transitions(tmp_path / "ds")
+    np.testing.assert_array_equal(tr.f_demo, expected)
+    np.testing.assert_array_equal(tr.action[:, 0], [0, 0, 0, 0, 0, -1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(tr.agent_action[:, 0], 0.0)  # proposed on every step, also supervised ones
+    assert np.isnan(tr.label[expected == 0]).all()  # a person gives no label while only watching
+    np.testing.assert_array_equal(tr.label[expected == 1], tr.action[expected == 1])
+    assert session.counters["supervised_steps"] == 4
+
+
+def test_gamepad_takeover_stick_and_task_done_button(tmp_path):
+    script = {1: [joy(pygame.JOYBUTTONDOWN, button=5), joy(pygame.JOYAXISMOTION, axis=0, value=0.5)],
+              4: [joy(pygame.JOYBUTTONUP, button=5)],
+              6: [joy(pygame.JOYBUTTONDOWN, button=0)]}
+    session, window, ds, on_step = make_session(tmp_path, [GamepadTeleop(CARTPOLE_CONTROLS)], script, 30)
+    r = session.run_one(on_step)
+    window.close()
+    tr = load_transitions(tmp_path / "ds")
+    np.testing.assert_array_equal(tr.f_demo, [0, 0, 0, 1, 1, 1, 0, 0])
+    np.testing.assert_allclose(tr.action[3:6, 0], 0.5)
+    # the task-end button, read while step 7 waits, ends the episode there with f_s set
+    assert len(r.steps) == 8 and tr.f_s.tolist() == [0] * 7 + [1]
+    assert tr.truncated[-1] and not tr.terminated[-1]
+
+
+def test_stick_inside_deadzone_is_zero_and_nav_mapping_turns_left_for_left_stick():
+    pad = GamepadTeleop(NAV_CONTROLS)
+    pad.handle_event(joy(pygame.JOYAXISMOTION, axis=0, value=0.05))
+    pad.handle_event(joy(pygame.JOYAXISMOTION, axis=1, value=-1.0))  # stick pushed forward
+    np.testing.assert_allclose(pad.action(), [0.1, 0.0])
+    pad.handle_event(joy(pygame.JOYAXISMOTION, axis=0, value=-1.0))
+    np.testing.assert_allclose(pad.action(), [0.1, 0.4])
+    kb = KeyboardTeleop(NAV_CONTROLS)
+    kb.handle_event(key(pygame.KEYDOWN, pygame.K_UP))
+    kb.handle_event(key(pygame.KEYDOWN, pygame.K_RIGHT))
+    np.testing.assert_allclose(kb.action(), [0.1, -0.4])
+
+
+def test_focus_loss_releases_the_takeover():
+    kb = KeyboardTeleop(CARTPOLE_CONTROLS)
+    human = HumanSupervisor([kb])
+    human.handle_event(key(pygame.KEYDOWN, pygame.K_SPACE))
+    assert human.wants_control(None)
+    human.handle_event(pygame.event.Event(pygame.WINDOWFOCUSLOST))
+    assert not human.wants_control(None)
+
+
+def test_escape_mid_episode_keeps_the_steps_so_far_as_a_truncated_episode(tmp_path):
+    script = {5: [key(pygame.KEYDOWN, pygame.K_ESCAPE)]}
+    session, window, ds, on_step = make_session(tmp_path, [KeyboardTeleop(CARTPOLE_CONTROLS)], script, 50)
+    r = session.run_one(on_step)
+    window.close()
+    assert r.quit and len(r.steps) == 6
+    tr = load_transitions(tmp_path / "ds")
+    assert len(tr) == 6 and tr.truncated[-1]
+
+
+def test_pause_holds_the_episode_while_the_window_keeps_drawing(tmp_path):
+    kb = KeyboardTeleop(CARTPOLE_CONTROLS)
+    human = HumanSupervisor([kb])
+    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    pygame.event.clear()
+    env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0, FAST)
+    env.reset(seed=0)
+    pygame.event.post(key(pygame.KEYDOWN, pygame.K_p))
+    window.pump()
+    assert window.paused
+    frames = len(window.frame_times)
+    t0 = time.perf_counter()
+    with pytest.raises(TimeoutError):
+        _step_with_timeout(env, window, 0.3)
+    assert time.perf_counter() - t0 >= 0.3 and len(window.frame_times) - frames >= 10
+    window.close()
+
+
+def _step_with_timeout(env, window, seconds):
+    deadline = time.perf_counter() + seconds
+    real_pump = window.pump
+
+    def pump():
+        real_pump()
+        if time.perf_counter() > deadline:
+            raise TimeoutError
+    window.pump = pump
+    env.step(np.zeros(1, np.float32))
+
+
+def test_window_keeps_30_fps_while_the_background_learner_trains(tmp_path):
+    from reil.interaction.train import new_run
+
+    rd = new_run("cartpole", "reil", 0, tmp_path / "run", {"updates_per_step": 50, "buffer_capacity": 2000})
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0, FAST)
+    session = Session(env, human, run_dir=rd, train_mode="background")
+    try:
+        while session.counters["env_steps"] < 48:  # two minibatches' worth, fed at each episode's end
+            session.run_one()
+        trainer = session.trainer
+        trainer.feed(trainer._memory, trainer._rows, 10**6)  # an update budget that outlasts the test
+        t_wait = time.perf_counter()
+        while trainer.updates_done == 0 and time.perf_counter() - t_wait < 30:
+            window.idle(0.05)  # the first chunk compiles
+        before = trainer.updates_done
+        env.reset(seed=1)
+        window.idle(1.5)
+        fps = window.fps(1.5)
+        assert trainer.updates_done > before, "the learner did not train during the measurement"
+        print(f"\nfps while training: {fps:.1f} ({trainer.updates_done - before} updates in 1.5 s)")
+        assert fps >= 30.0
+    finally:
+        session.close()
+        window.close()
+
+
+def test_fake_robot_runs_in_the_same_loop_with_its_joystick_taking_over():
+    from reil.interaction.loop import run_episode
+    from reil.robots import JoyTeleop, robot_supervisor
+    from reil.robots.fake import FakeRobot, fake_robot_env
+    from reil.teleop.session import ZeroAgent
+
+    robot = FakeRobot()
+    env = fake_robot_env(robot, max_steps=8)
+    joy_dev = JoyTeleop(NAV_CONTROLS)
+    sup = robot_supervisor([joy_dev])
+    buttons = [0] * 8
+    held = [0] * 8
+    held[5] = 1
+    # /joy messages as a ROS callback would deliver them, after step t is final: they decide
+    # f_demo of step t+2 (step t+1's controller was asked before on_step) -> steps 3..5
+    script = {1: ([0.0, 1.0], held), 4: ([0.0, 0.0], buttons)}
+    t = {"i": 0}
+
+    def on_step(s):
+        if t["i"] in script:
+            joy_dev.on_joy(*script[t["i"]])
+        t["i"] += 1
+
+    ep = run_episode(env, ZeroAgent(2), sup, on_step=on_step)
+    assert ep.f_demo.tolist() == [0, 0, 0, 1, 1, 1, 0, 0]
+    np.testing.assert_allclose(np.stack(robot.sent), np.stack([s.action for s in ep.steps]))
+    np.testing.assert_allclose(robot.sent[3], [0.1, 0.0])  # the person's forward stick reached the base
+    assert robot.stops >= 2  # brought to rest at reset and at the episode's end
