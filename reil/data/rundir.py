@@ -97,6 +97,7 @@ class RunDir:
         _atomic_write(self.path / METRICS_FILE, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
 
     def tensorboard(self, purge_step: int | None = None):
+        """The run's TensorBoard writer; `purge_step` counts only when it is first opened."""
         if self._tb is None:
             from tensorboardX import SummaryWriter
 

@@ -2,13 +2,10 @@
 from __future__ import annotations
 
 import gymnasium as gym
-import jax
 import numpy as np
 
-from reil.algorithms.config import ReILConfig
 from reil.data.rundir import RunDir
 from reil.interaction.loop import run_episode
-from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import episode_seed
 from reil.supervisors.train_expert import NoSupervisor
 from reil.tasks import get_task
@@ -17,18 +14,16 @@ EVAL_EPISODE_OFFSET = 2_000_000  # evaluation resets never coincide with trainin
 
 
 def load_online(rd: RunDir):
-    """The run's learner and its last checkpointed state."""
-    from reil.data.buffer import ReplayBuffer
-    from reil.interaction.train import make_learner
+    """The run's task, a fresh environment, and the learner of its last checkpoint."""
+    from reil.data.rundir import RunDirError
+    from reil.interaction.train import open_learner
 
-    run = rd.run
-    task = get_task(run["task"])
+    task = get_task(rd.run["task"])
+    if not rd.checkpoint_path.exists():
+        raise RunDirError(f"no checkpoint in {rd.path} (the run stopped before its first episode ended)")
     env = gym.make(task.env_id)
-    learner = make_learner(ReILConfig.from_dict(run["config"]), env)
-    fresh = OnlineLearner(learner, int(run["seed"]))
-    (state, buffer), counters = rd.load_checkpoint((fresh.state, fresh.buffer))
-    to_dev = lambda t: jax.tree.map(jax.numpy.asarray, t)  # noqa: E731
-    return task, env, OnlineLearner(learner, int(run["seed"]), to_dev(state), ReplayBuffer(*to_dev(buffer))), counters
+    online, counters = open_learner(rd, env, resume=False)
+    return task, env, online, counters
 
 
 def evaluate(rd: RunDir, episodes: int = 10, seed: int = 0) -> dict:

@@ -21,7 +21,7 @@ from reil.data.rundir import RunDir
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner, TrainingDiverged
 from reil.interaction.seeding import StepNoise, episode_seed
-from reil.metrics.episode import cartpole_success
+from reil.metrics.episode import agent_segment_lengths, cartpole_success
 from reil.supervisors.base import Supervisor
 from reil.tasks import Task, get_task
 
@@ -75,6 +75,57 @@ def make_learner(config: ReILConfig, env) -> Learner:
                    tuple(float(x) for x in np.ravel(space.low)), tuple(float(x) for x in np.ravel(space.high)))
 
 
+def fresh_counters() -> dict:
+    return {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0,
+            "success": False, "pretrain_steps": 0}
+
+
+def open_learner(rd: RunDir, env, *, resume: bool = True) -> tuple[OnlineLearner, dict]:
+    """The run's online learner and counters: fresh, or from its checkpoint. To `resume`, the
+    metrics rows beyond the checkpoint (written just before a crash) are dropped; read-only
+    users (evaluation) pass `resume=False` and leave the directory untouched."""
+    run = rd.run
+    learner = make_learner(ReILConfig.from_dict(run["config"]), env)
+    seed = int(run["seed"])
+    online = OnlineLearner(learner, seed)
+    if not rd.checkpoint_path.exists():
+        return online, fresh_counters()
+    (state, buffer), counters = rd.load_checkpoint((online.state, online.buffer))
+    online = OnlineLearner(learner, seed, state=_to_device(state), buffer=ReplayBuffer(*_to_device(buffer)),
+                           env_steps=counters["env_steps"])
+    if resume:
+        rd.truncate_metrics(counters["episodes"])
+    return online, {**fresh_counters(), **counters}
+
+
+def end_episode(rd: RunDir, online: OnlineLearner, counters: dict, *, index: int, f_demo, terminated: bool,
+                cut: bool = False, metrics: dict | None = None, extra: dict | None = None,
+                success_len: int | None = None, wall_time_s: float | None = None) -> dict:
+    """An episode's bookkeeping, the same for `reil train`, `reil teleop` and `reil record`:
+    counters, one metrics row, TensorBoard scalars, then the atomic checkpoint."""
+    f_demo = np.asarray(f_demo, np.int64)
+    length, sup = int(f_demo.size), int(f_demo.sum())
+    counters["episodes"] += 1
+    counters["env_steps"] += length
+    counters["supervised_steps"] += sup
+    if wall_time_s is not None:
+        counters["wall_time_s"] = wall_time_s
+    if success_len is not None and cartpole_success(f_demo, success_len):
+        counters["success"] = True
+    metrics = online.scalar_metrics() if metrics is None else metrics
+    row = {"episode": index, "length": length, "supervised_steps": sup, "agent_segments": agent_segment_lengths(f_demo),
+           "env_steps_total": counters["env_steps"], "supervised_steps_total": counters["supervised_steps"],
+           "wall_time_s": counters["wall_time_s"], "terminated": bool(terminated), "cut_by_budget": bool(cut),
+           **(extra or {}), **metrics}
+    rd.append_metrics(row)
+    rd.tensorboard(purge_step=counters["env_steps"] - length)  # first call of a (resumed) run purges later steps
+    rd.log_scalars({"charts/episode_length": length, "charts/supervised_steps": sup,
+                    "charts/intervention_rate": sup / max(length, 1),
+                    "charts/supervised_steps_total": counters["supervised_steps"], **metrics}, counters["env_steps"])
+    rd.save_checkpoint((online.state, online.buffer), counters)
+    return row
+
+
 def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None = None,
           supervisor: Supervisor | None = None) -> dict:
     """Run (or continue) the run in `rd` until success, the budget, or `stop_after_episodes`.
@@ -87,16 +138,7 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
     seed, budget = int(run["seed"]), int(run["budget"])
     env = gym.make(task.env_id)
     supervisor = supervisor if supervisor is not None else task.make_supervisor()
-    learner = make_learner(config, env)
-    online = OnlineLearner(learner, seed)
-
-    counters = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0,
-                "success": False, "pretrain_steps": 0}
-    if rd.checkpoint_path.exists():
-        (state, buffer), counters = rd.load_checkpoint((online.state, online.buffer))
-        online = OnlineLearner(learner, seed, state=_to_device(state), buffer=ReplayBuffer(*_to_device(buffer)),
-                               env_steps=counters["env_steps"])
-        rd.truncate_metrics(counters["episodes"])
+    online, counters = open_learner(rd, env)
     t_start = time.perf_counter() - counters["wall_time_s"]
 
     if counters["env_steps"] == 0 and config.pretrain_demo_steps > 0:
@@ -105,8 +147,7 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
         rd.save_checkpoint((online.state, online.buffer), counters)
 
     bar = _Progress(budget, enabled=progress, initial=counters["env_steps"])
-    noise = StepNoise(seed, learner.act_dim, start=counters["env_steps"])
-    tb_started = False
+    noise = StepNoise(seed, online.learner.act_dim, start=counters["env_steps"])
     try:
         while not _finished(counters, task, budget):
             if stop_after_episodes is not None and counters["episodes"] >= stop_after_episodes:
@@ -121,26 +162,9 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
                 raise TrainingDiverged(
                     f"{e} (episode {ep_index}); training stopped, the last good checkpoint "
                     f"(after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}") from None
-            counters["episodes"] += 1
-            counters["env_steps"] += len(ep)
-            counters["supervised_steps"] += ep.supervised_steps
-            counters["wall_time_s"] = time.perf_counter() - t_start
-            if task.success_len is not None and cartpole_success(ep.f_demo, task.success_len):
-                counters["success"] = True
-            row = {"episode": ep_index, "length": len(ep), "supervised_steps": ep.supervised_steps,
-                   "agent_segments": ep.agent_segments, "env_steps_total": counters["env_steps"],
-                   "supervised_steps_total": counters["supervised_steps"], "wall_time_s": counters["wall_time_s"],
-                   "terminated": bool(ep.steps[-1].terminated) if ep.steps else False, "cut_by_budget": ep.cut,
-                   **{k: v for k, v in online.scalar_metrics().items()}}
-            rd.append_metrics(row)
-            if not tb_started:
-                rd.tensorboard(purge_step=counters["env_steps"] - len(ep))
-                tb_started = True
-            rd.log_scalars({"charts/episode_length": len(ep), "charts/supervised_steps": ep.supervised_steps,
-                            "charts/intervention_rate": ep.supervised_steps / max(len(ep), 1),
-                            "charts/supervised_steps_total": counters["supervised_steps"],
-                            **online.scalar_metrics()}, counters["env_steps"])
-            rd.save_checkpoint((online.state, online.buffer), counters)
+            end_episode(rd, online, counters, index=ep_index, f_demo=ep.f_demo,
+                        terminated=bool(ep.steps and ep.steps[-1].terminated), cut=ep.cut,
+                        success_len=task.success_len, wall_time_s=time.perf_counter() - t_start)
             bar.episode_done(counters)
     finally:
         bar.close()

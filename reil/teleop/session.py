@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from reil.algorithms.config import ReILConfig
-from reil.data.buffer import ReplayBuffer, buffer_add
+from reil.data.buffer import buffer_add
 from reil.data.dataset import DatasetWriter
 from reil.data.rundir import RunDir
 from reil.interaction.loop import Step, run_episode
@@ -98,24 +98,16 @@ class Session:
 
     # ----------------------------------------------------------------- learner
     def _load_learner(self) -> None:
-        from reil.interaction.train import make_learner
+        from reil.interaction.train import open_learner
 
         run = self.rd.run
         self.config = ReILConfig.from_dict(run["config"])
         self.seed = int(run["seed"])
-        learner = make_learner(self.config, self.env)
-        online = OnlineLearner(learner, self.seed)
-        if self.rd.checkpoint_path.exists():
-            (state, buffer), counters = self.rd.load_checkpoint((online.state, online.buffer))
-            dev = lambda t: jax.tree.map(jax.numpy.asarray, t)  # noqa: E731
-            online = OnlineLearner(learner, self.seed, state=dev(state), buffer=ReplayBuffer(*dev(buffer)),
-                                   env_steps=counters["env_steps"])
-            self.counters.update(counters)
-            self.rd.truncate_metrics(self.counters["episodes"])
-            self.rates = [m["supervised_steps"] / max(m["length"], 1) for m in self.rd.read_metrics()]
-        self.online = online
+        self.online, counters = open_learner(self.rd, self.env)
+        self.counters.update(counters)
+        self.rates = [m["supervised_steps"] / max(m["length"], 1) for m in self.rd.read_metrics()]
         if self.train_mode == "background":
-            self.trainer = BackgroundTrainer(learner, online.state, self.seed,
+            self.trainer = BackgroundTrainer(self.online.learner, self.online.state, self.seed,
                                              updates_done=self.counters.get("background_updates", 0), chunk=self._chunk())
             self._feed()
 
@@ -171,42 +163,30 @@ class Session:
         return EpisodeResult(index, steps, quit_, ds_index)
 
     def _finish_episode(self, index: int, steps: list[Step], quit_: bool) -> None:
-        c = self.counters
         f_demo = np.array([s.f_demo for s in steps], np.int8)
-        sup = int(f_demo.sum())
-        c["episodes"] += 1
-        c["env_steps"] += len(steps)
-        c["supervised_steps"] += sup
-        c["wall_time_s"] = time.perf_counter() - self._t_start
-        self.rates.append(sup / len(steps))
+        self.rates.append(float(f_demo.sum()) / len(steps))
+        wall = time.perf_counter() - self._t_start
         if self.rd is None:
+            c = self.counters
+            c["episodes"] += 1
+            c["env_steps"] += len(steps)
+            c["supervised_steps"] += int(f_demo.sum())
+            c["wall_time_s"] = wall
             return
-        from reil.metrics.episode import cartpole_success
+        from reil.interaction.train import TrainingDiverged, end_episode
         from reil.tasks import TASKS
 
-        task = TASKS.get(self.rd.run.get("task"))
-        if task is not None and task.success_len is not None and cartpole_success(f_demo, task.success_len):
-            c["success"] = True
         if self.trainer is not None:
             self._feed()
             self.online.state = self.trainer.state
-            c["background_updates"] = self.trainer.updates_done
-        if self.online is not None and not self.online.all_finite():
-            from reil.interaction.train import TrainingDiverged
-
+            self.counters["background_updates"] = self.trainer.updates_done
+        if not self.online.all_finite():
             raise TrainingDiverged(f"a loss became NaN/inf during episode {index}; the last good checkpoint is kept")
-        from reil.metrics.episode import agent_segment_lengths
-
-        metrics = self._metrics()
-        self.rd.append_metrics({
-            "episode": index, "length": len(steps), "supervised_steps": sup,
-            "agent_segments": agent_segment_lengths(f_demo), "env_steps_total": c["env_steps"],
-            "supervised_steps_total": c["supervised_steps"], "wall_time_s": c["wall_time_s"],
-            "terminated": bool(steps[-1].terminated), "cut_by_budget": False, "stopped_by_person": quit_, **metrics})
-        self.rd.log_scalars({"charts/episode_length": len(steps), "charts/supervised_steps": sup,
-                             "charts/intervention_rate": sup / len(steps),
-                             "charts/supervised_steps_total": c["supervised_steps"], **metrics}, c["env_steps"])
-        self.rd.save_checkpoint((self.online.state, self.online.buffer), c)
+        task = TASKS.get(self.rd.run.get("task"))
+        end_episode(self.rd, self.online, self.counters, index=index, f_demo=f_demo,
+                    terminated=bool(steps[-1].terminated), metrics=self._metrics(),
+                    extra={"stopped_by_person": quit_}, wall_time_s=wall,
+                    success_len=task.success_len if task is not None else None)
 
     def _metrics(self) -> dict:
         if self.trainer is not None:
