@@ -12,7 +12,7 @@ import pytest
 from reil.algorithms.sequence import model_inputs, pack_sequence, stack_sequences
 from reil.interaction.loop import run_episode
 from reil.interaction.nav_online import (
-    NavSettings, SequenceAgent, episode_record, evaluate, make_learner, run_online, run_task_queue, train_offline,
+    NavSettings, SequenceAgent, episode_record, evaluate, init_fn, make_learner, run_online, run_task_queue, train_offline,
 )
 from reil.metrics.nav import METRICS
 from reil.supervisors.base import Supervisor
@@ -74,7 +74,7 @@ def online_run():
 
 def test_adapter_feeds_previous_steps_controller_and_matches_the_full_pass():
     learner = make_learner("reil", NavSettings(**{**TINY.to_dict(), "prev_action": True}))
-    state = jax.jit(learner.init)(jax.random.PRNGKey(3))
+    state = init_fn(learner)(jax.random.PRNGKey(3))
     rng = np.random.default_rng(0)
     demo = dict(obs=rng.integers(0, 256, (3, 30, 40, 3), dtype=np.uint8),
                 action=rng.uniform(-0.1, 0.1, (3, 2)).astype(np.float32), f_demo=np.array([1.0, 0.0, 1.0]))
@@ -97,7 +97,7 @@ def test_adapter_feeds_previous_steps_controller_and_matches_the_full_pass():
 
 def test_adapter_without_observe_would_see_every_step_as_agent_driven():
     learner = make_learner("reil", TINY)
-    state = jax.jit(learner.init)(jax.random.PRNGKey(0))
+    state = init_fn(learner)(jax.random.PRNGKey(0))
     agent = SequenceAgent(learner.policy(state, capacity=TINY.seq_len))
     run_episode(FakeNavEnv(), agent, ScriptedSupervisor(control={1, 2}), seed=0, max_steps=5)
     assert agent.fed == [0.0] * 5
@@ -119,7 +119,7 @@ def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_
     run, _ = online_run
     learner, state, wall = train_offline("reil", run.memory, epochs=1, seed=0, settings=TINY)
     assert wall >= 0.0 and not jax.tree.all(jax.tree.map(lambda a, b: bool(np.all(a == b)), state.actor,
-                                                        jax.jit(learner.init)(jax.random.PRNGKey(10_000)).actor))
+                                                        init_fn(learner)(jax.random.PRNGKey(10_000)).actor))
     rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
     assert len(rows) == 1 and set(METRICS) <= set(rows[0])
 
@@ -154,26 +154,56 @@ def test_task_queue_moves_to_the_next_task_when_f_tf_or_f_s_fires():
     assert rows[0]["switched_by"] is None and rows[0]["steps"] == 4
 
 
-def test_bench_nav_writes_results_json_and_table_with_the_papers_rows(tmp_path):
+def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows(tmp_path):
     from reil.bench import nav
 
     p = argparse.ArgumentParser()
     nav.add_arguments(p)
-    args = p.parse_args(["--task", "oa", "--mode", "offline", "--algos", "reil,reil", "--episodes", "2",
+    args = p.parse_args(["--task", "oa", "--mode", "online", "--algos", "reil", "--episodes", "2",
                          "--latent", "8", "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8",
                          "--batch", "2", "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
-                         "--offline-epochs", "1", "--eval-episodes", "2", "--out", str(tmp_path),
-                         "--no-progress"])
+                         "--out", str(tmp_path), "--no-progress"])
     out = nav.run(args)
     res = json.loads((tmp_path / nav.RESULTS_FILE).read_text())
     assert set(res) == {"meta", "summary", "tests", "runs"}
     assert res["meta"]["paper_protocol"] is False and res["meta"]["settings"]["tc_length"] == 4
-    assert set(res["summary"]) == {"online", "offline"} and set(METRICS) <= set(res["summary"]["online"]["reil"])
-    assert {r["mode"] for r in res["runs"]} == {"online", "offline"}
+    assert set(res["meta"]["configs"]["reil"]) >= {"epochs_per_episode", "batch_size", "alpha"}
+    assert set(METRICS) <= set(res["summary"]["online"]["reil"])
+    assert [len(r["episodes"]) for r in res["runs"]] == [2]
     assert all(set(METRICS) <= set(e) for r in res["runs"] for e in r["episodes"])
-    assert {"mode", "a", "b", "metric", "n_a", "n_b", "t", "p"} == set(res["tests"][0])
     table = (tmp_path / nav.TABLE_FILE).read_text()
     assert "Reduced protocol" in table and "| OA | online | ReIL | paper | 0.290 (0.061)" in table
-    assert "| OA | offline | ReIL | ours |" in table
+    assert "| OA | online | ReIL | ours |" in table
     assert (tmp_path / nav.FIGURE_FILE).stat().st_size > 0
-    assert out["summary"]["offline"]["reil"]["episode_length"] is not None
+    assert out["summary"]["online"]["reil"]["episode_length"] is not None
+
+
+def _rows(rng, n, length):
+    return [{"episode": i, "task": "th", "episode_length": float(length + rng.integers(0, 3)),
+             "angular_acceleration": float(rng.uniform(0, 0.1)), "supervised_steps": float(rng.integers(0, 4)),
+             "action_error": float("nan") if i == 0 else float(rng.uniform(0.2, 0.4)), "success": True}
+            for i in range(n)]
+
+
+def test_results_files_carry_offline_rows_and_welch_tests_between_algorithm_pairs(tmp_path):
+    from reil.bench import nav
+
+    rng = np.random.default_rng(0)
+    runs = [{"algo": a, "seed": 0, "mode": m, "task": "th", "episodes": _rows(rng, 5, 18 if a == "reil" else 21)}
+            for m in ("online", "offline") for a in ("reil", "hg-dagger")]
+    for r in runs:
+        r["summary"] = __import__("reil.metrics.nav", fromlist=["summarize"]).summarize(r["episodes"])
+    meta = {"task": "th", "episodes": 5, "seeds": [0], "paper_protocol": False, "wall_s": 1.0,
+            "settings": TINY.to_dict()}
+    res = nav.write_results(runs, meta, tmp_path, figures=False)
+    on_disk = json.loads((tmp_path / nav.RESULTS_FILE).read_text())  # valid JSON: NaN written as null
+    assert on_disk["runs"][0]["episodes"][0]["action_error"] is None
+    tests = res["tests"]
+    assert len(tests) == 2 * len(nav.METRIC_COLUMNS)
+    assert {"mode", "a", "b", "metric", "n_a", "n_b", "t", "p"} == set(tests[0])
+    length = next(t for t in tests if t["mode"] == "online" and t["metric"] == "episode_length")
+    assert length["p"] < 0.05 and length["n_a"] == 5
+    assert next(t for t in tests if t["metric"] == "action_error")["n_a"] == 4
+    table = (tmp_path / nav.TABLE_FILE).read_text()
+    assert "| TH | offline | HG-DAgger | paper | 0.277 (0.039) | 0.00 | 17.73 (0.64) | 0.128 (0.027) | - |" in table
+    assert "| TH | offline | HG-DAgger | ours |" in table and "## Welch t-tests" in table

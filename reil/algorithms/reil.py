@@ -46,6 +46,33 @@ def critic_optimizer(c: ReILConfig) -> optax.GradientTransformation:
     return optax.flatten(optax.adam(c.critic_lr))
 
 
+def critic_step(c: ReILConfig, critic_loss, state: LearnerState, batch, aux):
+    """One optimiser step of the twin critics on `critic_loss(critic_params, state, batch, aux)`.
+
+    Shared by the MLP learner and the sequence learner: only their losses differ.
+    """
+    grads, m = jax.grad(critic_loss, has_aux=True)(state.critic, state, batch, aux)
+    updates, opt = critic_optimizer(c).update(grads, state.critic_opt, state.critic)
+    return state._replace(critic=optax.apply_updates(state.critic, updates), critic_opt=opt, step=state.step + 1), m
+
+
+def actor_step(c: ReILConfig, actor_loss, state: LearnerState, batch, use_q: bool = True):
+    """One actor step on `actor_loss(actor_params, critic_params, batch, use_q)`, then Polyak
+    averaging of every target network (TD3 moves the targets with the delayed actor)."""
+    grads, m = jax.grad(actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
+    updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
+    actor = optax.apply_updates(state.actor, updates)
+    polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
+    state = state._replace(
+        actor=actor, actor_opt=opt,
+        actor_target=jax.tree.map(polyak, state.actor_target, actor),
+        critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
+    )
+    if not c.critic:
+        state = state._replace(step=state.step + 1)
+    return state, m
+
+
 @dataclass(frozen=True)
 class Learner:
     """Static description of a learner (hashable: it is the `self` of jitted methods)."""
@@ -131,26 +158,10 @@ class Learner:
 
     # ---------------------------------------------------------------- updates
     def update_critic(self, state: LearnerState, batch: Batch, noise):
-        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, noise)
-        updates, opt = critic_optimizer(self.config).update(grads, state.critic_opt, state.critic)
-        critic = optax.apply_updates(state.critic, updates)
-        return state._replace(critic=critic, critic_opt=opt, step=state.step + 1), m
+        return critic_step(self.config, self.critic_loss, state, batch, noise)
 
     def update_actor(self, state: LearnerState, batch: Batch, use_q: bool = True):
-        """Actor step plus Polyak averaging of every target network."""
-        c = self.config
-        grads, m = jax.grad(self.actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
-        updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
-        actor = optax.apply_updates(state.actor, updates)
-        polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
-        state = state._replace(
-            actor=actor, actor_opt=opt,
-            actor_target=jax.tree.map(polyak, state.actor_target, actor),
-            critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
-        )
-        if not c.critic:
-            state = state._replace(step=state.step + 1)
-        return state, m
+        return actor_step(self.config, self.actor_loss, state, batch, use_q)
 
     def sample(self, buffer: ReplayBuffer, key, n_updates: int):
         """The minibatches and target-policy noise of `n_updates` updates, drawn at once (one

@@ -29,7 +29,7 @@ import optax
 
 from reil.algorithms import flags as F
 from reil.algorithms.config import ReILConfig
-from reil.algorithms.reil import LearnerState, actor_optimizer, critic_optimizer
+from reil.algorithms.reil import LearnerState, actor_optimizer, actor_step, critic_optimizer, critic_step
 from reil.models.snail import Inputs, MimeticSNAIL, init_cache
 
 # `f_demo_{t-1}` on the first frame of a segment, where no previous frame exists: a
@@ -296,26 +296,10 @@ class SequenceLearner:
 
     # ---------------------------------------------------------------- updates
     def update_critic(self, state: LearnerState, batch: SeqBatch, key):
-        grads, m = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, batch, key)
-        updates, opt = critic_optimizer(self.config).update(grads, state.critic_opt, state.critic)
-        return state._replace(critic=optax.apply_updates(state.critic, updates), critic_opt=opt,
-                              step=state.step + 1), m
+        return critic_step(self.config, self.critic_loss, state, batch, key)
 
     def update_actor(self, state: LearnerState, batch: SeqBatch, use_q: bool = True):
-        """Actor step plus Polyak averaging of every target network."""
-        c = self.config
-        grads, m = jax.grad(self.actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
-        updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
-        actor = optax.apply_updates(state.actor, updates)
-        polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
-        state = state._replace(
-            actor=actor, actor_opt=opt,
-            actor_target=jax.tree.map(polyak, state.actor_target, actor),
-            critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
-        )
-        if not c.critic:
-            state = state._replace(step=state.step + 1)
-        return state, m
+        return actor_step(self.config, self.actor_loss, state, batch, use_q)
 
     def train_block(self, state: LearnerState, memory: SequenceMemory, key):
         """`policy_delay` critic updates then one delayed actor update (one actor update without a critic)."""

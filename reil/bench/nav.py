@@ -114,7 +114,7 @@ def _algos(args) -> list[str]:
     from reil.algorithms.config import VARIANTS
     from reil.cli.main import UserError
 
-    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    algos = list(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
     bad = [a for a in algos if a not in VARIANTS]
     if not algos or bad:
         raise UserError(f"unknown algorithm(s) {', '.join(bad)}; choose from {', '.join(VARIANTS)}")

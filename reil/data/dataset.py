@@ -33,6 +33,8 @@ from typing import Sequence
 
 import numpy as np
 
+from reil.data.atomic import atomic_write, fsync_dir
+
 FORMAT = "reil-iil-v1"
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
@@ -67,27 +69,6 @@ def locate(spec: str | os.PathLike) -> DatasetLocation:
     if p.name == "data" and (p / METADATA_FILE).exists():
         return DatasetLocation(p.parent.name, p)
     return DatasetLocation(p.name, p / "data")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def read_metadata(loc: DatasetLocation) -> dict:
@@ -181,7 +162,7 @@ class DatasetWriter:
         return int(self.meta["total_episodes"])
 
     def _write_metadata(self) -> None:
-        _atomic_write(self.loc.data_path / METADATA_FILE, json.dumps(self.meta).encode())
+        atomic_write(self.loc.data_path / METADATA_FILE, json.dumps(self.meta).encode())
 
     def _repair(self) -> None:
         """Make the metadata match the file (a crash between the two renames of an append)."""
@@ -227,7 +208,7 @@ class DatasetWriter:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         tmp.replace(self.main_file)
-        _fsync_dir(self.loc.data_path)
+        fsync_dir(self.loc.data_path)
         self.meta["total_episodes"] = idx + 1
         self.meta["total_steps"] = int(self.meta["total_steps"]) + len(steps)
         self.meta["dataset_size"] = round(self.main_file.stat().st_size / 1e6, 3)

@@ -13,12 +13,13 @@ a NaN leaves the last good one in place.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import flax.serialization
 import jax
 import numpy as np
+
+from reil.data.atomic import atomic_write
 
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.jsonl"
@@ -28,15 +29,6 @@ SUMMARY_FILE = "summary.json"
 
 class RunDirError(ValueError):
     """A missing, foreign or corrupt run directory."""
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
 
 
 class RunDir:
@@ -52,7 +44,7 @@ class RunDir:
             raise RunDirError(f"run directory {path} already exists and is not empty (use --resume to continue it)")
         path.mkdir(parents=True, exist_ok=True)
         rd = cls(path)
-        _atomic_write(path / RUN_FILE, json.dumps(run, indent=2, sort_keys=True).encode())
+        atomic_write(path / RUN_FILE, json.dumps(run, indent=2, sort_keys=True).encode())
         return rd
 
     @classmethod
@@ -94,7 +86,7 @@ class RunDir:
     def truncate_metrics(self, n_episodes: int) -> None:
         """Keep the first `n_episodes` rows (those the checkpoint covers) before resuming."""
         rows = self.read_metrics()[:n_episodes]
-        _atomic_write(self.path / METRICS_FILE, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
+        atomic_write(self.path / METRICS_FILE, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
 
     def tensorboard(self, purge_step: int | None = None):
         """The run's TensorBoard writer; `purge_step` counts only when it is first opened."""
@@ -123,7 +115,7 @@ class RunDir:
     def save_checkpoint(self, tree, counters: dict) -> None:
         payload = {"tree": flax.serialization.to_state_dict(jax.device_get(tree)),
                    "counters": json.dumps(counters, sort_keys=True)}
-        _atomic_write(self.checkpoint_path, flax.serialization.msgpack_serialize(payload))
+        atomic_write(self.checkpoint_path, flax.serialization.msgpack_serialize(payload))
 
     def load_checkpoint(self, template):
         """Returns `(tree, counters)`; `template` gives the tree's structure (e.g. fresh state)."""
@@ -142,7 +134,7 @@ class RunDir:
         return jax.tree.map(np.asarray, tree), counters
 
     def write_summary(self, summary: dict) -> None:
-        _atomic_write(self.path / SUMMARY_FILE, json.dumps(summary, indent=2, sort_keys=True).encode())
+        atomic_write(self.path / SUMMARY_FILE, json.dumps(summary, indent=2, sort_keys=True).encode())
 
 
 def _check_shape(t, x):

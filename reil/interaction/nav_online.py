@@ -33,6 +33,7 @@ over all stored sequences, then evaluated in the simulator with the supervisor s
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -102,6 +103,13 @@ def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
                            tc_length=settings.tc_length, tc_filters=settings.tc_filters,
                            critic_hidden=settings.critic_hidden, prev_action=settings.prev_action,
                            chunk_blocks=settings.chunk_blocks)
+
+
+@functools.lru_cache(maxsize=None)
+def init_fn(learner: SequenceLearner):
+    """`jit(learner.init)`, one per learner description: runs and evaluations of one
+    configuration compile it once."""
+    return jax.jit(learner.init)
 
 
 def make_env(task: str):
@@ -245,7 +253,7 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
     settings = settings or NavSettings()
     tasks = tuple(tasks)
     learner = make_learner(algo, settings)
-    state = jax.jit(learner.init)(jax.random.PRNGKey(seed))
+    state = init_fn(learner)(jax.random.PRNGKey(seed))
     memory = sequence_memory_init(max(n_episodes, 1), settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
     envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
     sup = _supervisor()
@@ -302,7 +310,7 @@ def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
     minibatches, the online schedule's epoch). Returns `(learner, state, wall_s)`."""
     settings = settings or NavSettings()
     learner = make_learner(algo, settings)
-    state = jax.jit(learner.init)(jax.random.PRNGKey(10_000 + seed))
+    state = init_fn(learner)(jax.random.PRNGKey(10_000 + seed))
     n = int(memory.size)
     updates = epochs * math.ceil(n / learner.config.batch_size)
     t0 = time.perf_counter()
