@@ -12,7 +12,8 @@ import pytest
 from reil.algorithms.sequence import model_inputs, pack_sequence, stack_sequences
 from reil.interaction.loop import run_episode
 from reil.interaction.nav_online import (
-    NavSettings, SequenceAgent, episode_record, evaluate, init_fn, make_learner, run_online, run_task_queue, train_offline,
+    NavSettings, SequenceAgent, episode_record, evaluate, init_fn, make_learner, run_online, run_task_queue,
+    train_offline,
 )
 from reil.metrics.nav import METRICS
 from reil.supervisors.base import Supervisor

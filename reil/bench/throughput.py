@@ -111,7 +111,9 @@ def run(args) -> dict:
 
         raise UserError("--updates and --loop-steps must be >= 1")
     out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                              "jax": jax.__version__, "device": str(jax.devices()[0])}}
+                                              "jax": jax.__version__, "device": str(jax.devices()[0]),
+                                              # other work on the machine slows both sides alike
+                                              "load_average_1min": round(os.getloadavg()[0], 2)}}
     out.update(bench_learner(args.updates))
     out.update(bench_loop(args.loop_steps))
     ref = None if args.no_reference else find_reference(args.reference)
