@@ -96,13 +96,29 @@ def bench_loop(steps: int) -> dict:
             "loop_realtime_factor": done / dt * 0.02}
 
 
-def bench_reference(path: Path, updates: int) -> dict:
+def bench_reference(path: Path, updates: int, threads: int | None = None) -> dict:
     cmd = [sys.executable, str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
+    env = dict(os.environ)
+    if threads is not None:
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
     try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=True).stdout
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=True, env=env).stdout
         return json.loads(out.strip().splitlines()[-1])
     except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
         return {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+
+
+def best_reference(path: Path, updates: int) -> dict:
+    """The reference at its default thread count and on one thread; the faster one counts.
+
+    PyTorch's thread pool can spin badly on a loaded 2-core machine (seen: 12 updates/s with
+    two threads vs about 400 otherwise), which would inflate our ratio; taking its best keeps
+    the comparison conservative.
+    """
+    runs = [bench_reference(path, updates), bench_reference(path, updates, threads=1)]
+    ok = [r for r in runs if "updates_per_s" in r]
+    best = max(ok, key=lambda r: r["updates_per_s"]) if ok else runs[0]
+    return {**best, "runs": runs}
 
 
 def run(args) -> dict:
@@ -120,7 +136,7 @@ def run(args) -> dict:
     if ref is None:
         out["reference"] = "not available" if not args.no_reference else "skipped"
     else:
-        r = bench_reference(ref, min(args.updates, 3000))
+        r = best_reference(ref, min(args.updates, 3000))
         out["reference"] = r
         if "updates_per_s" in r:
             out["reference_updates_per_s"] = r["updates_per_s"]
