@@ -13,7 +13,8 @@ from reil.envs import nav as nav_pkg  # noqa: E402
 from reil.envs.nav import control  # noqa: E402
 from reil.envs.nav.env import (MAX_EPISODE_STEPS, NavObstacleAvoidanceEnv,  # noqa: E402
                                NavTargetHittingEnv)
-from reil.supervisors.nav import NavSupervisor, expert_action, in_d_good  # noqa: E402
+from reil.supervisors.nav import (NavSupervisor, NavSupervisorConfig, expert_action, in_d_good,  # noqa: E402
+                                 waypoint_progress)
 
 ENVS = {"oa": NavObstacleAvoidanceEnv, "th": NavTargetHittingEnv}
 # paper episode lengths (SPEC 4): OA about 35-46, TH about 17-23
@@ -249,3 +250,70 @@ def test_supervisor_rescues_a_bad_agent_and_hands_back(envs, task, agent_action)
         assert any(flags) and not all(flags)
         # at least one hand-back: a supervised step followed by an agent step
         assert any(a and not b for a, b in zip(flags, flags[1:]))
+
+
+def _drive_with(env, sup, seed, agent):
+    """One supervised episode; returns the flags and the poses (x, y) of the states they were
+    decided on."""
+    obs, info = env.reset(seed=seed)
+    sup.reset(obs, info)
+    flags, poses, infos = [], [], []
+    while True:
+        f = sup.wants_control(obs, info)
+        flags.append(f)
+        poses.append((info["x"], info["y"]))
+        infos.append(info)
+        a = sup.act(obs, info) if f else agent(info)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            return flags, poses, infos, info
+
+
+@pytest.mark.parametrize("task", ["oa", "th"])
+def test_supervisor_takes_over_a_robot_that_stands_still_and_hands_back_once_it_moves_well(envs, task):
+    c = NavSupervisorConfig()
+    k = c.progress_steps
+    for seed in range(2):
+        sup = NavSupervisor()
+        flags, poses, infos, _ = _drive_with(envs[task], sup, seed, lambda info: np.zeros(2, np.float32))
+        # the start is good, a still robot has made no progress once the window is full
+        assert not any(flags[:k]) and flags[k], flags[:k + 1]
+        backs = [t for t in range(1, len(flags)) if flags[t - 1] and not flags[t]]
+        assert backs, flags
+        for t in backs:  # handed back only inside the tight progress bound
+            assert waypoint_progress(infos[t], poses[t - k], c) >= c.hand_progress
+        # and taken over again after the agent stalls once more
+        assert any(flags[t] for t in range(backs[0] + 1, len(flags)))
+
+
+@pytest.mark.parametrize("task", ["oa", "th"])
+def test_supervisor_never_takes_over_from_an_agent_that_drives_like_the_expert(envs, task):
+    for seed in range(3):
+        flags, _, _, last = _drive_with(envs[task], NavSupervisor(), seed, expert_action)
+        assert not any(flags) and last["success"], (seed, flags)
+
+
+def test_progress_history_is_fed_once_per_step_and_cleared_at_reset():
+    k = NavSupervisorConfig().progress_steps
+    still = [_oa_state(yaw=VIA, t=t) for t in range(k + 1)]
+    sup = NavSupervisor()
+    sup.reset(None, None)
+    for s in still[:k]:
+        for _ in range(3):  # asked again on the same step, plus act / label / task_done: no advance
+            assert not sup.wants_control(None, s)
+            sup.act(None, s), sup.label(None, s), sup.task_done(None, s)
+    assert sup.wants_control(None, still[k])  # k steps without progress
+    sup.reset(None, None)
+    assert not any(sup.wants_control(None, s) for s in still[:k])
+    # the same k steps covering 0.12 m towards the via point: no take-over
+    sup.reset(None, None)
+    moving = [_oa_state(x=-0.4 + 0.04 * t * math.cos(VIA), y=0.04 * t * math.sin(VIA), yaw=VIA, t=t)
+              for t in range(k + 1)]
+    assert not any(sup.wants_control(None, s) for s in moving)
+
+
+def test_driving_away_from_the_waypoint_breaks_d_good():
+    s = _oa_state(yaw=VIA)
+    assert waypoint_progress(s, (-0.45, 0.0)) > 0 > waypoint_progress(s, (-0.35, 0.0))
+    assert in_d_good(s) and in_d_good(s, progress=0.05) and not in_d_good(s, progress=-0.05)
+    assert not in_d_good(s, strict=True, progress=0.05)  # moving, but not yet well enough to hand back

@@ -208,3 +208,22 @@ def test_results_files_carry_offline_rows_and_welch_tests_between_algorithm_pair
     table = (tmp_path / nav.TABLE_FILE).read_text()
     assert "| TH | offline | HG-DAgger | paper | 0.277 (0.039) | 0.00 | 17.73 (0.64) | 0.128 (0.027) | - |" in table
     assert "| TH | offline | HG-DAgger | ours |" in table and "## Welch t-tests" in table
+
+
+@pytest.mark.parametrize("task", ["nav-oa", "nav-th"])
+def test_reil_train_refuses_navigation_tasks_in_one_line_naming_reil_bench_nav(tmp_path, task):
+    import subprocess
+    import sys
+
+    from reil.interaction.train import new_run
+
+    def reil(*args):
+        return subprocess.run([sys.executable, "-m", "reil", *args], capture_output=True, text=True, timeout=300)
+
+    fresh = tmp_path / "fresh"
+    old = new_run(task, "reil", 0, tmp_path / "old").path  # a navigation run directory from before the refusal
+    for r in (reil("train", task, "--run-dir", str(fresh), "--no-progress"), reil("train", "--resume", str(old))):
+        lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+        assert r.returncode != 0 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+        assert "navigation task" in lines[0] and f"reil bench nav --task {task[4:]}" in lines[0]
+    assert not fresh.exists(), "nothing may be written on a refused task"

@@ -18,6 +18,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from reil.tasks import get_task
+
+CARTPOLE = get_task("cartpole")  # budget and success length have their one home there
+SUCCESS_LEN = CARTPOLE.success_len
 DEFAULT_ALGOS = ("reil", "reil-only-rl", "hg-dagger", "iarl")
 
 
@@ -26,12 +30,12 @@ def add_arguments(p) -> None:
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
     p.add_argument("--out", default="docs/results/cartpole", help="output directory")
-    p.add_argument("--budget", type=int, default=50_000, help="environment steps before a run counts as failed")
+    p.add_argument("--budget", type=int, default=CARTPOLE.budget, help="environment steps before a run counts as failed")
     p.add_argument("--chunk", type=int, default=500, help="environment steps per compiled call (progress, early stop)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field for every algorithm")
     p.add_argument("--per-seed-step", action="store_true",
                    help="batch the learner's update counter per seed (slower; for measurement)")
-    p.add_argument("--success-len", type=int, default=3000,
+    p.add_argument("--success-len", type=int, default=CARTPOLE.success_len,
                    help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
     p.add_argument("--no-compact", action="store_true",
                    help="keep finished runs in the batch to the end (default: shrink the batch as runs finish)")
@@ -39,7 +43,7 @@ def add_arguments(p) -> None:
 
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
-                  success_len: int = 3000):
+                  success_len: int = SUCCESS_LEN):
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.bench.vector import ExpertSpec, Protocol
@@ -62,7 +66,7 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
 
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
-             shared_step: bool = True, success_len: int = 3000, compact: bool = True, progress=None,
+             shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
              keep_state: bool = False) -> dict:
     """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
     timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""

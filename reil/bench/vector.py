@@ -38,8 +38,9 @@ from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_
 from reil.interaction.seeding import episode_seed, learner_key, noise_table
 from reil.models.mlp import Actor
 from reil.supervisors.cartpole import in_d_good
+from reil.tasks import get_task
 
-SUCCESS_LEN = 3000  # SPEC 3: consecutive agent-controlled steps in one episode
+SUCCESS_LEN = get_task("cartpole").success_len  # SPEC 3, from the task registry (its one home)
 
 
 class EnvCarry(NamedTuple):

@@ -1,14 +1,16 @@
 """`reil record TASK --episodes N --dataset ID`: a simulated supervisor, no window, the agent
 learning online as in `reil train`; every episode is appended to a Minari dataset as it ends.
 
-`reil record nav --task oa|th` records the navigation expert's interventions on a zero agent
-(the sequence learner is not wired in here yet)."""
+`reil record nav --task oa|th` records the navigation expert's (`NavSupervisor`)
+interventions on the sequence learner's agent, trained between episodes as in
+`reil.interaction.nav_online` (`reil.teleop.nav`); `--no-learn`: on a zero agent."""
 from __future__ import annotations
 
 import argparse
 
 from reil.cli.common import parse_overrides, user_errors
 from reil.cli.main import UserError
+from reil.cli.teleop import add_nav_learner_args, open_nav_learner
 
 NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
 
@@ -30,6 +32,7 @@ def add_parser(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
     p.add_argument("--no-learn", action="store_true", help="record without a learner (the agent proposes zero)")
+    add_nav_learner_args(p)
     p.set_defaults(handler=run)
 
 
@@ -38,6 +41,7 @@ def run(args) -> int:
 
     import reil  # noqa: F401
     from reil.data.dataset import DatasetWriter
+    from reil.teleop.nav import NavSession
     from reil.teleop.session import Session, open_run
     from reil.tasks import get_task
 
@@ -51,6 +55,8 @@ def run(args) -> int:
 
             task_name, env, sup, rd = f"nav-{args.nav_task}", gym.make(NAV_ENVS[args.nav_task]), NavSupervisor(), None
             mode = "none"
+            if not args.no_learn:
+                rd = open_nav_learner("record", args)
         else:
             task = get_task(args.task)
             task_name, env, sup = task.name, gym.make(task.env_id), task.make_supervisor()
@@ -62,7 +68,8 @@ def run(args) -> int:
                 mode = "step"
         ds = DatasetWriter.open(args.dataset, env, task_name)
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
-        session = Session(env, sup, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed, max_steps=args.max_steps)
+        make = NavSession if args.task == "nav" else Session
+        session = make(env, sup, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed, max_steps=args.max_steps)
         try:
             for _ in range(args.episodes):
                 r = session.run_one()

@@ -4,6 +4,10 @@ A window shows the scene and a HUD; hold Space (or the gamepad's right shoulder)
 over, steer with the arrows (left stick), Enter (A) for task end, P pause, Esc quit. Each
 episode is appended to a Minari dataset when it ends; the learner's run directory is
 checkpointed after each episode, and running the same command again resumes both.
+
+Navigation learns with the sequence learner between episodes (`reil.teleop.nav`): the window
+shows "training..." and keeps drawing while it trains; the sizes below default to small CPU
+ones (`reil.teleop.nav.CPU_SETTINGS`) and are fixed by the run directory once created.
 """
 from __future__ import annotations
 
@@ -34,7 +38,52 @@ def add_parser(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
     p.add_argument("--episodes", type=int, default=None, help="stop after this many episodes (default: until Esc)")
     p.add_argument("--no-gamepad", action="store_true", help="ignore connected gamepads")
+    add_nav_learner_args(p)
     p.set_defaults(handler=run)
+
+
+def add_nav_learner_args(p) -> None:
+    """The navigation learner's sizes (`reil teleop nav`, `reil record nav`)."""
+    from reil.interaction.nav_online import NavSettings
+    from reil.teleop.nav import CPU_SETTINGS, MEMORY_CAPACITY, TEACHABLE_DEMOS
+
+    g = p.add_argument_group("navigation learner (a new run directory; a resumed one keeps its own)")
+    g.add_argument("--latent", type=int, default=CPU_SETTINGS["latent"])
+    g.add_argument("--tc-length", type=int, default=CPU_SETTINGS["tc_length"])
+    g.add_argument("--tc-filters", type=int, default=CPU_SETTINGS["tc_filters"])
+    g.add_argument("--critic-hidden", type=int, default=CPU_SETTINGS["critic_hidden"])
+    g.add_argument("--batch-size", type=int, default=None, help="default: the paper's 32")
+    g.add_argument("--epochs-per-episode", type=int, default=None, help="default: the paper's 10")
+    g.add_argument("--demo", choices=TEACHABLE_DEMOS, default=NavSettings.demo,
+                   help="demonstration that conditions each episode")
+    g.add_argument("--memory", type=int, default=MEMORY_CAPACITY, help="sequence memory capacity (a ring)")
+
+
+def nav_settings(args):
+    from reil.interaction.nav_online import NavSettings
+    from reil.teleop.nav import CPU_SETTINGS
+
+    for name in ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode", "memory"):
+        v, lo = getattr(args, name), 0 if name == "epochs_per_episode" else 1
+        if v is not None and v < lo:
+            raise UserError(f"--{name.replace('_', '-')} must be >= {lo}, got {v}")
+    return NavSettings(**{**CPU_SETTINGS, "latent": args.latent, "tc_length": args.tc_length,
+                          "tc_filters": args.tc_filters, "critic_hidden": args.critic_hidden,
+                          "batch_size": args.batch_size, "epochs_per_episode": args.epochs_per_episode,
+                          "demo": args.demo})
+
+
+def open_nav_learner(kind: str, args):
+    """`(rd, resumed)` of `runs/KIND-nav-TASK-ALGO-sSEED` (or `--run-dir`)."""
+    from reil.teleop.nav import open_nav_run
+
+    if args.set:
+        raise UserError("--set is not available for navigation; use the learner size options")
+    task = f"nav-{args.task if kind == 'teleop' else args.nav_task}"
+    run_dir = args.run_dir or f"runs/{kind}-{task}-{args.algo}-s{args.seed}"
+    rd, resumed = open_nav_run(task, args.algo, args.seed, run_dir, nav_settings(args), args.memory)
+    print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
+    return rd
 
 
 def run(args) -> int:
@@ -43,6 +92,7 @@ def run(args) -> int:
     import reil  # noqa: F401
     from reil.data.dataset import DatasetWriter
     from reil.supervisors.human import CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor, KeyboardTeleop
+    from reil.teleop.nav import NavSession
     from reil.teleop.session import Session, open_run
     from reil.teleop import window as W
 
@@ -70,14 +120,20 @@ def run(args) -> int:
         ds = DatasetWriter.open(args.dataset or f"reil/{args.env}{'-' + args.task if nav else ''}-teleop-v0", inner, task_name)
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
         rd, mode = None, "none"
-        if not nav:  # navigation's sequence learner is not wired in yet: the agent proposes zero
+        if nav:
+            rd = open_nav_learner("teleop", args)
+        else:
             rd, resumed = open_run("cartpole", args.algo, args.seed,
                                    args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", parse_overrides(args.set))
             print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
             mode = args.train
         window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}")
         env = W.PacedEnv(inner, window, hz, args.speed, start_delay_s=1.0)
-        session = Session(env, human, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed)
+        if nav:
+            session = NavSession(env, human, run_dir=rd, dataset=ds, train_mode="none", seed=args.seed,
+                                 between=window.run_while)
+        else:
+            session = Session(env, human, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed)
         try:
             run_window_session(session, window, args.episodes)
         finally:
@@ -91,7 +147,7 @@ def run_window_session(session, window, episodes: int | None = None) -> None:
     """Episodes until Esc / window closed or `episodes` reached, with the HUD kept current."""
     window.hud["rates"] = session.rates
     done = 0
-    while episodes is None or done < episodes:
+    while (episodes is None or done < episodes) and not window.quit:
         window.hud.update(episode=session.counters["episodes"], supervised=0, steps=0,
                           supervised_total=session.counters["supervised_steps"], learner=session.learner_status())
 

@@ -1,4 +1,8 @@
-"""`reil train TASK --algo ALGO --seed N` (online, simulated supervisor), `reil train --resume RUN_DIR`."""
+"""`reil train TASK --algo ALGO --seed N` (online, simulated supervisor), `reil train --resume RUN_DIR`.
+
+Flat-vector tasks only (CartPole). The navigation tasks (image observations, the sequence
+learner, an episode-based protocol) are refused with a pointer to `reil bench nav`, which runs
+`reil.interaction.nav_online.run_online` and writes their results."""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +17,8 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("train", help="train an agent online with a simulated supervisor",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("task", nargs="?", help=f"task: {', '.join(TASKS)}")
+    flat = [n for n, t in TASKS.items() if t.family != "nav"]
+    p.add_argument("task", nargs="?", help=f"task: {', '.join(flat)} (navigation tasks: `reil bench nav`)")
     p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-dir", default=None, help="where to write the run (default runs/TASK-ALGO-sSEED-TIME)")
@@ -23,6 +28,16 @@ def add_parser(sub) -> None:
     p.add_argument("--offline", metavar="DATASET", default=None, help="train from a recorded dataset (no environment)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=run)
+
+
+def _refuse_navigation(task_name: str) -> None:
+    from reil.tasks import get_task
+
+    task = get_task(task_name)
+    if task.family == "nav":
+        short = task_name.removeprefix("nav-")
+        raise UserError(f"{task_name} is a navigation task and `reil train` runs flat-vector tasks only; "
+                        f"use `reil bench nav --task {short} --mode online`")
 
 
 def run(args) -> int:
@@ -38,16 +53,18 @@ def run(args) -> int:
             if args.task:
                 raise UserError("give either TASK or --resume RUN_DIR, not both")
             rd = RunDir.open(args.resume)
+            _refuse_navigation(rd.run["task"])
         else:
             if not args.task:
                 raise UserError("a TASK is required (e.g. `reil train cartpole`), or --resume RUN_DIR")
+            _refuse_navigation(args.task)
             rd = new_run(args.task, args.algo, args.seed, args.run_dir, parse_overrides(args.set), args.budget)
         print(f"run directory: {rd.path}")
         try:
             s = train(rd, progress=not args.no_progress)
         except TrainingDiverged as e:
             raise UserError(str(e)) from None
-    status = "success" if s["success"] else ("failed (budget exhausted)" if s["finished"] else "stopped")
+    status = "success" if s["success"] else ("no success within the budget" if s["finished"] else "stopped")
     print(f"{s['task']} {s['algo']} seed {s['seed']}: {status} | supervised steps {s['supervised_steps']} | "
           f"environment steps {s['env_steps']} | episodes {s['episodes']} | wall time {s['wall_time_s']:.1f} s")
     return 0

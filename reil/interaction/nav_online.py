@@ -222,6 +222,28 @@ def expert_demo(task: str, env, supervisor, seed: int) -> dict:
     return as_demo(episode_record(ep))
 
 
+# ---------------------------------------------------------------------- between episodes
+def store_and_train(learner: SequenceLearner, state, memory: SequenceMemory, record: dict, demo: dict | None, key,
+                    seq_len: int, *, train: bool = True):
+    """Steps 2 and 3 of the online protocol, shared by `run_online` and the teleop / record
+    sessions: store `[demo, episode]` as one sequence, then the between-episode epochs over
+    every stored sequence. Returns `(state, memory, metrics)` (`metrics` None without updates)."""
+    memory = sequence_memory_add(memory, pack_sequence(demo, record, seq_len))
+    metrics = None
+    if train:
+        state, metrics = learner.train_epochs(state, memory, key, n_episodes=int(memory.size))
+        jax.block_until_ready(state.actor)
+    return state, memory, metrics
+
+
+def next_demo(settings: NavSettings, demo: dict | None, record: dict, success: bool) -> dict | None:
+    """The demonstration that conditions the task's next episode ("last-success": this episode,
+    as executed, if it succeeded; otherwise unchanged)."""
+    if settings.demo == "last-success" and success:
+        return as_demo(record)
+    return demo
+
+
 # ---------------------------------------------------------------------- online
 @dataclass
 class NavRun:
@@ -272,15 +294,11 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
             ep = run_episode(envs[task], agent, sup, seed=1000 * seed + i, max_steps=settings.max_steps,
                              on_step=agent.observe, keep_info=True)
             rec = episode_record(ep)
-            memory = sequence_memory_add(memory, pack_sequence(demo, rec, settings.seq_len))
             out = _outcome(ep)
-            if settings.demo == "last-success" and out["success"]:
-                demos[task] = as_demo(rec)
             t0 = time.perf_counter()
-            if train:
-                key, k = jax.random.split(key)
-                state, _ = learner.train_epochs(state, memory, k, n_episodes=i + 1)
-                jax.block_until_ready(state.actor)
+            key, k = jax.random.split(key)
+            state, memory, _ = store_and_train(learner, state, memory, rec, demo, k, settings.seq_len, train=train)
+            demos[task] = next_demo(settings, demo, rec, out["success"])
             row = {"episode": i, "task": task, **nav_metrics(ep), **out,
                    "demo_len": 0 if demo is None else len(demo["action"]), "p_tf_max": float(max(agent.p_tf)),
                    "memory_size": int(memory.size), "episode_wall_s": ep.wall_time_s,
@@ -405,5 +423,5 @@ def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supe
 
 
 __all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "AlwaysSupervise", "make_learner", "make_env",
-           "episode_record", "as_demo", "nav_metrics", "expert_demo", "run_online", "merge_memories",
+           "episode_record", "as_demo", "store_and_train", "next_demo", "nav_metrics", "expert_demo", "run_online", "merge_memories",
            "train_offline", "evaluate", "run_task_queue", "TF_THRESHOLD"]

@@ -15,11 +15,26 @@ more room.
 - heading error to the expert's own waypoint at most `take_heading`;
 - OA only: obstacle clearance at least `take_obstacle`, and not on a collision course - the
   straight line ahead, over `take_lookahead`, does not enter the obstacle grown by the robot's
-  radius.
+  radius;
+- progress (`NavSupervisor` only, it needs the last `progress_steps` poses): over the last
+  `progress_steps` agent steps the robot came at least `take_progress` closer to the expert's
+  current waypoint (the past and present poses both measured to the waypoint of the present
+  state, so a waypoint switch is no jump). A person watching a robot that stands still, crawls
+  or drives away from the goal takes over; without this rule an untrained policy, whose
+  `(v, omega)` is close to 0, never leaves `D_good` and an intervention learner gets no data.
+  The rule is not applied during an episode's first `progress_steps` steps, nor to an `info`
+  without the step index `t`.
 Hysteresis: the supervisor takes over when any bound is broken and hands back only once all
 of the tighter `hand_*` bounds hold (more clearance, smaller heading error, a longer free
-lookahead with a margin), so that it does not flicker on the boundary. The expert's own paths
-stay inside the tight set, which is what makes demonstrations count as good states.
+lookahead with a margin, `hand_progress` of progress), so that it does not flicker on the
+boundary. The expert's own paths stay inside the tight set (its progress over 3 steps is at
+least 0.10 m, against `hand_progress` 0.075 m), which is what makes demonstrations count as good
+states.
+
+The progress history is the one piece of state besides `in_control`: `reset` clears it and
+`wants_control` records the pose of `info["t"]`, once per step (a second call on the same
+step overwrites it, and `act`, `label` and `task_done` never touch it), which is how the
+interaction loop calls it.
 
 `task_done` (`f_s`): OA when the robot's centre is in the goal region, TH when the chassis
 touches the target (centre distance within the two radii plus 5 mm).
@@ -58,7 +73,20 @@ class NavSupervisorConfig:
     take_lookahead: float = 0.25
     hand_lookahead: float = 0.4
     hand_course_margin: float = 0.03
+    progress_steps: int = 3
+    """K of the progress rule: the window, in agent steps."""
+    take_progress: float = 0.03
+    """Take over when the robot came less than this much (m) closer to its waypoint over the
+    last K steps: 1 cm per step on average, a fifth of full speed (0.1 m/s x 0.5 s)."""
+    hand_progress: float = 0.075
+    """Hand back only once the last K steps brought at least this much (2.5 cm per step)."""
     touch_tolerance: float = 0.005
+
+    def __post_init__(self):
+        if self.progress_steps < 1:
+            raise ValueError(f"progress_steps must be >= 1, got {self.progress_steps}")
+        if self.hand_progress < self.take_progress:
+            raise ValueError("hand_progress must be >= take_progress (hysteresis)")
 
 
 def _wrap(a: float) -> float:
@@ -127,11 +155,25 @@ def on_collision_course(info: dict[str, Any], lookahead: float, margin: float = 
     return along - math.sqrt(r * r - perp * perp) < lookahead
 
 
-def in_d_good(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False) -> bool:
-    """`D_good` with the take-over bounds (`strict=False`) or the tighter hand-back bounds."""
+def waypoint_progress(info: dict[str, Any], past_xy: tuple[float, float],
+                      config: NavSupervisorConfig | None = None) -> float:
+    """How much closer (m) the robot is now than at `past_xy` to the expert's current waypoint
+    (negative: it drove away)."""
+    c = config or NavSupervisorConfig()
+    wx, wy = _waypoint(info, c)
+    return math.hypot(wx - past_xy[0], wy - past_xy[1]) - math.hypot(wx - info["x"], wy - info["y"])
+
+
+def in_d_good(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False,
+              progress: float | None = None) -> bool:
+    """`D_good` with the take-over bounds (`strict=False`) or the tighter hand-back bounds.
+    `progress`: `waypoint_progress` over the last `progress_steps` steps, None where unknown
+    (the rule is then not applied)."""
     c = config or NavSupervisorConfig()
     wall, heading = (c.hand_wall, c.hand_heading) if strict else (c.take_wall, c.take_heading)
     if wall_clearance(info) < wall or heading_error(info, c) > heading:
+        return False
+    if progress is not None and progress < (c.hand_progress if strict else c.take_progress):
         return False
     if info["task"] == "oa":
         obstacle = c.hand_obstacle if strict else c.take_obstacle
@@ -152,21 +194,38 @@ def task_achieved(info: dict[str, Any], config: NavSupervisorConfig | None = Non
 
 class NavSupervisor(Supervisor):
     """Simulated expert for `reil/NavObstacleAvoidance-v0` and `reil/NavTargetHitting-v0`; the
-    task is read from `info["task"]`. Needs `info` on every call (privileged state)."""
+    task is read from `info["task"]`. Needs `info` on every call (privileged state).
+
+    State: `in_control` (the hysteresis) and the recent poses by step index (the progress
+    rule), both cleared by `reset` and advanced only by `wants_control`."""
 
     def __init__(self, config: NavSupervisorConfig | None = None):
         self.config = config or NavSupervisorConfig()
         self.in_control = False
+        self._poses: dict[int, tuple[float, float]] = {}
 
     def reset(self, obs: Any, info: dict | None = None) -> None:
         self.in_control = False
+        self._poses = {}
+
+    def _progress(self, info: dict) -> float | None:
+        """Record this step's pose (keyed by `info["t"]`, so one entry per step however often it
+        is called) and return the progress over the last `progress_steps` steps, or None."""
+        t = info.get("t")
+        if t is None:
+            return None
+        t, k = int(t), self.config.progress_steps
+        if self._poses and max(self._poses) > t:  # time went back: a new episode without reset
+            self._poses = {}
+        self._poses[t] = (float(info["x"]), float(info["y"]))
+        self._poses = {s: p for s, p in self._poses.items() if s >= t - k}
+        past = self._poses.get(t - k)
+        return None if past is None else waypoint_progress(info, past, self.config)
 
     def wants_control(self, obs: Any, info: dict | None = None) -> bool:
         info = self._need(info)
-        if self.in_control:
-            self.in_control = not in_d_good(info, self.config, strict=True)
-        else:
-            self.in_control = not in_d_good(info, self.config, strict=False)
+        progress = self._progress(info)
+        self.in_control = not in_d_good(info, self.config, strict=self.in_control, progress=progress)
         return self.in_control
 
     def act(self, obs: Any, info: dict | None = None) -> np.ndarray:

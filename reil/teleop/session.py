@@ -72,7 +72,7 @@ class EpisodeResult:
 class Session:
     def __init__(self, env, supervisor, *, run_dir: RunDir | None = None, dataset: DatasetWriter | None = None,
                  train_mode: str = "step", agent=None, seed: int = 0, chunk: int = 100,
-                 snapshot_every: int = 250, max_steps: int | None = None):
+                 snapshot_every: int = 250, max_steps: int | None = None, between=None):
         if train_mode not in TRAIN_MODES:
             raise ValueError(f"train mode must be one of {', '.join(TRAIN_MODES)}, got {train_mode!r}")
         if run_dir is None and train_mode != "none":
@@ -81,6 +81,10 @@ class Session:
         self.train_mode = train_mode
         self.snapshot_every = snapshot_every
         self.max_steps = max_steps
+        self.between = between if between is not None else (lambda work, status="": work())
+        """Runs between-episode work (`between(fn, status)`): directly, or a window's
+        `run_while`, which keeps drawing and shows `status` meanwhile."""
+        self.keep_info = False
         self.online: OnlineLearner | None = None
         self.trainer: BackgroundTrainer | None = None
         self.counters = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0,
@@ -91,7 +95,7 @@ class Session:
         if run_dir is not None:
             self._load_learner()
         act_dim = int(np.prod(env.action_space.shape))
-        self.agent = agent if agent is not None else (self._acting_policy() if self.online else ZeroAgent(act_dim))
+        self.agent = agent if agent is not None else self._default_agent(act_dim)
         self.noise = StepNoise(self.seed, act_dim, start=self.counters["env_steps"])
         self.noise_std = self.config.exploration_noise if self.config is not None else 0.0
         self._t_start = time.perf_counter() - self.counters["wall_time_s"]
@@ -110,6 +114,13 @@ class Session:
             self.trainer = BackgroundTrainer(self.online.learner, self.online.state, self.seed,
                                              updates_done=self.counters.get("background_updates", 0), chunk=self._chunk())
             self._feed()
+
+    def _default_agent(self, act_dim: int):
+        return self._acting_policy() if self.online else ZeroAgent(act_dim)
+
+    def _before_episode(self) -> None:
+        if self.trainer is not None:
+            self.agent.params = self.trainer.state.actor
 
     def _chunk(self) -> int:
         return max(1, min(100, self.config.updates_per_step * 2)) if self.config.updates_per_step else 1
@@ -139,8 +150,7 @@ class Session:
         """One episode (or the part of it before the person quit); raises nothing on quit."""
         index = self.counters["episodes"]
         seed = episode_seed(self.seed, index)
-        if self.trainer is not None:
-            self.agent.params = self.trainer.state.actor
+        self._before_episode()
         steps: list[Step] = []
 
         def _on_step(s: Step) -> None:
@@ -152,7 +162,8 @@ class Session:
         quit_ = False
         try:
             run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
-                        noise_std=self.noise_std, max_steps=self.max_steps, on_step=_on_step)
+                        noise_std=self.noise_std, max_steps=self.max_steps, on_step=_on_step,
+                        keep_info=self.keep_info)
         except TeleopQuit:
             quit_ = True
         ds_index = None

@@ -10,6 +10,7 @@ the new state (no extra period of latency).
 from __future__ import annotations
 
 import collections
+import threading
 import time
 from typing import Callable
 
@@ -44,9 +45,11 @@ class TeleopWindow:
         self.min_frame_s = 1.0 / max_fps
         self.paused = False
         self.quit = False
+        self.busy = False  # inside `run_while`
         self.hud: dict = {"episode": 0, "supervised": 0, "supervised_total": 0, "steps": 0, "rates": [],
                           "learner": ""}
         self.frame_times: collections.deque = collections.deque(maxlen=600)
+        self.frame_count = 0  # frames drawn since the window opened
         self._scene_surf = None
         self._last_frame = 0.0
 
@@ -83,6 +86,39 @@ class TeleopWindow:
                 wake = min(wake, deadline)
             time.sleep(max(wake - now, 0.0005))
 
+    def run_while(self, work: Callable[[], object], status: str = "training...") -> object:
+        """`work()` in a thread while the window keeps drawing and reading events (the
+        between-episode training: XLA releases the GIL while it computes). Esc / closing the
+        window during the work is remembered, not raised: the work (storing the episode) always
+        completes, and the next `pump` raises `TeleopQuit`. Re-raises what `work` raised."""
+        out: dict = {}
+
+        def target() -> None:
+            try:
+                out["value"] = work()
+            except BaseException as e:  # noqa: BLE001 - re-raised in the window thread
+                out["error"] = e
+
+        thread = threading.Thread(target=target, name="reil-between-episodes", daemon=True)
+        self.hud["learner"], self.busy = status, True
+        t0 = time.perf_counter()
+        thread.start()
+        try:
+            while thread.is_alive():
+                try:
+                    self.pump()
+                except TeleopQuit:
+                    pass
+                if time.perf_counter() - self._last_frame >= self.min_frame_s:
+                    self.hud["learner"] = f"{status} {time.perf_counter() - t0:.0f} s"
+                    self.frame()
+                thread.join(max(self._last_frame + self.min_frame_s - time.perf_counter(), 0.0005))
+        finally:
+            self.busy = False
+        if "error" in out:
+            raise out["error"]
+        return out.get("value")
+
     def idle(self, seconds: float) -> None:
         self.wait_until(time.perf_counter() + seconds)
 
@@ -102,6 +138,7 @@ class TeleopWindow:
         pg.display.flip()
         self._last_frame = time.perf_counter()
         self.frame_times.append(self._last_frame)
+        self.frame_count += 1
 
     def _text(self, s: str, x: int, y: int, color=(220, 220, 220), font=None) -> int:
         surf = (font or self.font).render(s, True, color)
