@@ -18,7 +18,7 @@ from reil.cli.main import main
 from reil.data.dataset import DatasetError, DatasetWriter, load_transitions, locate
 from reil.interaction.loop import run_episode
 from reil.supervisors.cartpole import DGoodSupervisor
-from reil.teleop.session import ZeroAgent
+from reil.interaction.loop import ZeroAgent
 
 
 @pytest.fixture

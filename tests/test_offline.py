@@ -41,7 +41,7 @@ def test_offline_memory_holds_every_dataset_row_with_its_flags(tmp_path):
     from reil.data.dataset import DatasetWriter
     from reil.interaction.loop import run_episode
     from reil.supervisors.cartpole import DGoodSupervisor
-    from reil.teleop.session import ZeroAgent
+    from reil.interaction.loop import ZeroAgent
 
     env = gym.make("reil/ContinuousCartPole-v0")
     w = DatasetWriter.open(tmp_path / "ds", env, "cartpole")

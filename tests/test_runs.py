@@ -90,3 +90,18 @@ def test_metrics_rows_have_the_documented_fields(tmp_path):
         assert sum(r["agent_segments"]) + r["supervised_steps"] == r["length"]
     assert json.loads((rd.path / "summary.json").read_text())["env_steps"] == 150
     assert list((rd.path / "tb").glob("events.out.tfevents.*"))
+
+
+def test_pretrained_variant_demonstrates_first_and_counts_those_steps(tmp_path):
+    rd = new_run("cartpole", "reil-pretrained", 2, tmp_path / "pre",
+                 {"updates_per_step": 2, "pretrain_demo_steps": 120, "pretrain_updates": 50}, budget=300)
+    s = train(rd, progress=False)
+    rows = rd.read_metrics()
+    # the demonstration steps come before the first IIL episode and count in both totals
+    assert rows[0]["env_steps_total"] == 120 + rows[0]["length"]
+    assert rows[0]["supervised_steps_total"] == 120 + rows[0]["supervised_steps"]
+    assert s["env_steps"] == 300
+    from reil.interaction.evaluate import load_online
+
+    buf = load_online(rd)[2].buffer
+    assert int(buf.demo_size) >= 120  # every demonstration row is a supervisor row

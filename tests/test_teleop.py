@@ -176,7 +176,7 @@ def test_fake_robot_runs_in_the_same_loop_with_its_joystick_taking_over():
     from reil.interaction.loop import run_episode
     from reil.robots import JoyTeleop, robot_supervisor
     from reil.robots.fake import FakeRobot, fake_robot_env
-    from reil.teleop.session import ZeroAgent
+    from reil.interaction.loop import ZeroAgent
 
     robot = FakeRobot()
     env = fake_robot_env(robot, max_steps=8)

@@ -28,6 +28,19 @@ class Agent(Protocol):
     def act(self, obs) -> np.ndarray: ...
 
 
+class ZeroAgent:
+    """An agent that proposes the zero action (recording pure demonstrations, tests)."""
+
+    def __init__(self, act_dim: int):
+        self.act_dim = act_dim
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return np.zeros(self.act_dim, np.float32)
+
+
 @dataclass
 class Step:
     obs: Any

@@ -48,8 +48,9 @@ from reil.algorithms.config import make_config
 from reil.algorithms.sequence import (
     SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
 )
-from reil.interaction.loop import Episode, Step, run_episode
+from reil.interaction.loop import Episode, Step, ZeroAgent, run_episode
 from reil.metrics.nav import episode_metrics
+from reil.supervisors.base import AlwaysInControl
 
 NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
 OBS_SHAPE = (30, 40, 3)
@@ -154,36 +155,6 @@ class SequenceAgent:
         self.prev_action = np.asarray(step.action, np.float32)
 
 
-class AlwaysSupervise:
-    """The supervisor drives every step: whole-task demonstrations."""
-
-    def __init__(self, supervisor):
-        self.sup = supervisor
-
-    def reset(self, obs, info=None):
-        self.sup.reset(obs, info)
-
-    def wants_control(self, obs, info=None):
-        return True
-
-    def act(self, obs, info=None):
-        return self.sup.act(obs, info)
-
-    def label(self, obs, info=None):
-        return self.sup.label(obs, info)
-
-    def task_done(self, obs, info=None):
-        return self.sup.task_done(obs, info)
-
-
-class _ZeroAgent:
-    def reset(self):
-        pass
-
-    def act(self, obs):
-        return np.zeros(2, np.float32)
-
-
 # ---------------------------------------------------------------------- episode records
 def episode_record(ep: Episode) -> dict:
     """The NumPy dict `pack_sequence` takes (obs has T + 1 frames: the last is `s_{T+1}`)."""
@@ -218,7 +189,7 @@ def _outcome(ep: Episode) -> dict:
 
 def expert_demo(task: str, env, supervisor, seed: int) -> dict:
     """One whole-task supervisor demonstration (supervisor drives every step)."""
-    ep = run_episode(env, _ZeroAgent(), AlwaysSupervise(supervisor), seed=seed, max_steps=MAX_STEPS, keep_info=True)
+    ep = run_episode(env, ZeroAgent(2), AlwaysInControl(supervisor), seed=seed, max_steps=MAX_STEPS, keep_info=True)
     return as_demo(episode_record(ep))
 
 
@@ -422,6 +393,6 @@ def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supe
     return out
 
 
-__all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "AlwaysSupervise", "make_learner", "make_env",
+__all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "make_learner", "make_env",
            "episode_record", "as_demo", "store_and_train", "next_demo", "nav_metrics", "expert_demo", "run_online", "merge_memories",
            "train_offline", "evaluate", "run_task_queue", "TF_THRESHOLD"]

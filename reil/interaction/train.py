@@ -22,32 +22,10 @@ from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner, TrainingDiverged
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.metrics.episode import agent_segment_lengths, cartpole_success
-from reil.supervisors.base import Supervisor
+from reil.supervisors.base import AlwaysInControl, Supervisor
 from reil.tasks import Task, get_task
 
 PRETRAIN_EPISODE_OFFSET = 1_000_000  # seeds of demonstration episodes never meet IIL episodes'
-
-
-class AlwaysInControl(Supervisor):
-    """The supervisor demonstrating the whole task (BC pre-training data)."""
-
-    def __init__(self, inner: Supervisor):
-        self.inner = inner
-
-    def reset(self, obs, info=None):
-        self.inner.reset(obs, info)
-
-    def wants_control(self, obs, info=None):
-        return True
-
-    def act(self, obs, info=None):
-        return self.inner.act(obs, info)
-
-    def label(self, obs, info=None):
-        return self.inner.label(obs, info)
-
-    def task_done(self, obs, info=None):
-        return self.inner.task_done(obs, info)
 
 
 def default_run_dir(task: str, algo: str, seed: int, root: str | Path = "runs") -> Path:

@@ -38,3 +38,26 @@ class Supervisor:
 
     def close(self) -> None:
         """Release devices."""
+
+
+class AlwaysInControl(Supervisor):
+    """`inner` demonstrating the whole task: it drives every step (BC pre-training data,
+    demonstrations prepended to sequence-model inputs)."""
+
+    def __init__(self, inner: Supervisor):
+        self.inner = inner
+
+    def reset(self, obs, info=None):
+        self.inner.reset(obs, info)
+
+    def wants_control(self, obs, info=None):
+        return True
+
+    def act(self, obs, info=None):
+        return self.inner.act(obs, info)
+
+    def label(self, obs, info=None):
+        return self.inner.label(obs, info)
+
+    def task_done(self, obs, info=None):
+        return self.inner.task_done(obs, info)

@@ -25,7 +25,7 @@ from reil.algorithms.config import ReILConfig
 from reil.data.buffer import buffer_add
 from reil.data.dataset import DatasetWriter
 from reil.data.rundir import RunDir
-from reil.interaction.loop import Step, run_episode
+from reil.interaction.loop import Step, ZeroAgent, run_episode
 from reil.interaction.online import OnlineLearner, step_to_row
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.teleop.trainer import BackgroundTrainer, copy_memory
@@ -33,19 +33,6 @@ from reil.teleop.window import TeleopQuit
 
 TRAIN_MODES = ("step", "background", "none")
 _store = jax.jit(buffer_add, donate_argnums=0)
-
-
-class ZeroAgent:
-    """An agent that proposes the zero action (navigation until its sequence learner plugs in)."""
-
-    def __init__(self, act_dim: int):
-        self.act_dim = act_dim
-
-    def reset(self) -> None:
-        pass
-
-    def act(self, obs) -> np.ndarray:
-        return np.zeros(self.act_dim, np.float32)
 
 
 class ActorSnapshot:
