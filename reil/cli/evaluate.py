@@ -1,4 +1,8 @@
-"""`reil eval RUN_DIR --episodes N`: run the trained agent without a supervisor."""
+"""`reil eval RUN_DIR --episodes N`: run a run directory's trained agent and print one JSON line.
+
+CartPole: without a supervisor (episode lengths, failures). Navigation: the sequence learner
+with the simulated supervisor watching, as SPEC 4 evaluates offline runs (the four navigation
+metrics, successes, failures); see `reil.interaction.evaluate`."""
 from __future__ import annotations
 
 import json
@@ -7,7 +11,7 @@ from reil.cli.common import user_errors
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate a trained agent without a supervisor")
+    p = sub.add_parser("eval", help="evaluate a trained agent (CartPole: no supervisor; navigation: supervisor watching)")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="evaluation reset seed")

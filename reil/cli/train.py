@@ -27,6 +27,9 @@ def add_parser(sub) -> None:
     p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a stopped run exactly")
     p.add_argument("--offline", metavar="DATASET", default=None, help="train from a recorded dataset (no environment)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from reil.cli.offline import add_offline_args
+
+    add_offline_args(p)  # --epochs and the navigation learner sizes, for navigation datasets
     p.set_defaults(handler=run)
 
 

@@ -77,7 +77,8 @@ def open_nav_run(task: str, algo: str, seed: int, run_dir, settings: NavSettings
 class NavLearning:
     """The sequence learner, its memory and the current demonstration of one run directory."""
 
-    def __init__(self, rd: RunDir):
+    def __init__(self, rd: RunDir, *, resume: bool = True):
+        """`resume=False` only reads the run directory (`reil eval`): its metrics stay as they are."""
         run = rd.run
         self.rd = rd
         self.settings = NavSettings(**run["nav"]["settings"])
@@ -97,7 +98,8 @@ class NavLearning:
             self.state = jax.tree.map(jnp.asarray, state)
             self.memory = jax.tree.map(jnp.asarray, memory)
             self.demo = _unpad_demo(demo, int(self.counters.get("demo_len", -1)))
-            rd.truncate_metrics(self.counters["episodes"])
+            if resume:
+                rd.truncate_metrics(self.counters["episodes"])
 
     # ----------------------------------------------------------------- acting
     def agent(self) -> SequenceAgent:

@@ -1,0 +1,36 @@
+#!/usr/bin/env python3
+"""Merge several `reil bench cartpole --out DIR` folders (e.g. one per algorithm, run one after
+the other) into one results.json / table.md / figure, as if they had been one invocation.
+
+    python scripts/merge_cartpole_results.py OUT DIR1 DIR2 ...
+"""
+import json
+import sys
+from pathlib import Path
+
+from reil.bench import report
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 3:
+        print(__doc__.strip(), file=sys.stderr)
+        return 2
+    out, dirs = Path(argv[1]), [Path(d) for d in argv[2:]]
+    runs, parts = [], []
+    for d in dirs:
+        r = json.loads((d / report.RESULTS_FILE).read_text())
+        runs += r["runs"]
+        parts.append(r["meta"])
+    meta = {**parts[0], "command": " && ".join(p["command"] for p in parts),
+            "algos": [a for p in parts for a in p["algos"]],
+            "wall_time_s": round(sum(p["wall_time_s"] for p in parts), 3),
+            "per_algo": {k: v for p in parts for k, v in p["per_algo"].items()},
+            "merged_from": [str(d) for d in dirs]}
+    out.mkdir(parents=True, exist_ok=True)
+    for p in report.write_all(out, runs, meta):
+        print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
