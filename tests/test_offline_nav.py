@@ -53,7 +53,8 @@ def test_offline_nav_dataset_trains_a_run_directory_that_eval_reports_nav_metric
     np.testing.assert_array_equal(np.asarray(nav.memory.data.ep_len), lengths)
     np.testing.assert_array_equal(np.asarray(nav.memory.data.f_demo[1, :lengths[0]]), 1.0)
     assert nav.demo is not None and len(nav.demo["action"]) == lengths[0]  # conditions evaluation
-    assert json.loads((run / "summary.json").read_text())["updates"] == 2  # 2 epochs x ceil(2 / 2)
+    # 2 epochs x ceil(2 / 2) updates, rounded up to one compiled chunk
+    assert json.loads((run / "summary.json").read_text())["updates"] == nav.learner.chunk_blocks * nav.learner.updates_per_block
 
     capsys.readouterr()
     assert main(["eval", str(run), "--episodes", "1"]) == 0
@@ -71,3 +72,16 @@ def test_offline_refuses_epochs_for_cartpole_and_set_for_navigation(tmp_path, ca
                  "--set", "beta=0.2", *TINY]) == 2
     assert "--set is not available for navigation" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+    env = gym.make("reil/ContinuousCartPole-v0")
+    w = DatasetWriter.open(tmp_path / "cp", env, "cartpole")
+    w.append_episode(run_episode(env, ZeroAgent(1), _cartpole_sup(), seed=0,
+                                 max_steps=10).steps)
+    assert main(["train", "--offline", str(tmp_path / "cp"), "--run-dir", str(tmp_path / "c"), "--epochs", "3"]) == 2
+    assert "--epochs is for navigation datasets" in capsys.readouterr().err
+
+
+def _cartpole_sup():
+    from reil.supervisors.cartpole import DGoodSupervisor
+
+    return DGoodSupervisor()

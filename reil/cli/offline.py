@@ -208,7 +208,9 @@ def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epoc
         rd.close()
         raise UserError(f"a loss became NaN/inf during {epochs} offline epochs; no checkpoint written")
     nav.state, nav.memory, nav.demo = state, memory, demo
-    updates = epochs * math.ceil(len(episodes) / learner.config.batch_size)
+    # nav_online.train_offline runs whole compiled chunks: epochs x ceil(N / batch) rounded up
+    updates = learner.n_chunks(epochs * math.ceil(len(episodes) / learner.config.batch_size)) \
+        * learner.chunk_blocks * learner.updates_per_block
     counters = {"episodes": len(episodes), "env_steps": len(tr), "supervised_steps": int(tr.f_demo.sum()),
                 "wall_time_s": wall_s, "success": False, "pretrain_steps": 0, "demo_len": nav.demo_len(),
                 "offline_epochs": int(epochs), "offline_updates": int(updates)}
