@@ -35,6 +35,19 @@ TRAIN_MODES = ("step", "background", "none")
 _store = jax.jit(buffer_add, donate_argnums=0)
 
 
+def _run_reporting(work, status: str = "") -> None:
+    """Between-episode work without a window: run it, and say on stderr what took the time -
+    a navigation learner's first compile and its epochs can take minutes on a CPU."""
+    if not status:
+        return work()
+    import sys
+
+    t0 = time.perf_counter()
+    print(f"{status.rstrip('.')}...", file=sys.stderr, end="", flush=True)
+    work()
+    print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
 class ActorSnapshot:
     """The acting policy on fixed actor parameters, replaced only between episodes."""
 
@@ -68,7 +81,7 @@ class Session:
         self.train_mode = train_mode
         self.snapshot_every = snapshot_every
         self.max_steps = max_steps
-        self.between = between if between is not None else (lambda work, status="": work())
+        self.between = between if between is not None else _run_reporting
         """Runs between-episode work (`between(fn, status)`): directly, or a window's
         `run_while`, which keeps drawing and shows `status` meanwhile."""
         self.keep_info = False
