@@ -6,6 +6,7 @@ import numpy as np
 
 import reil  # noqa: F401
 from reil.interaction.loop import run_episode
+from reil.models.policy import actor_from_meta, load_policy
 from reil.supervisors.cartpole import DGoodSupervisor, ExpertPolicy, expert_path, in_d_good
 from reil.supervisors.train_expert import balance_successes
 
@@ -57,8 +58,7 @@ def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reent
 
 def test_shipped_expert_balances_3000_steps_from_reset():
     # the bar is 95 of 100 (checked when the expert is made); CI checks a sample
-    params, meta, _ = __import__("reil.models.policy", fromlist=["load_policy"]).load_policy(expert_path())
-    from reil.models.policy import actor_from_meta
+    params, meta, _ = load_policy(expert_path())
 
     assert balance_successes(actor_from_meta(meta).apply, params, n_trials=40, seed=777) >= 38
     assert meta["trained_with"]["command"].startswith("reil expert train cartpole")

@@ -11,7 +11,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 class Batch(NamedTuple):
@@ -74,19 +73,3 @@ def buffer_sample(buf: ReplayBuffer, key: jax.Array, batch_size, supervisor_only
     else:
         idx = jax.random.randint(key, shape, 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda a: a[idx], buf.data)
-
-
-def buffer_to_numpy(buf: ReplayBuffer) -> dict:
-    return {k: np.asarray(v) for k, v in _flatten(buf).items()}
-
-
-def buffer_from_numpy(d: dict) -> ReplayBuffer:
-    data = Batch(**{k: jnp.asarray(d["data." + k]) for k in Batch._fields})
-    rest = {k: jnp.asarray(d[k]) for k in ("size", "ptr", "demo_idx", "demo_size", "demo_ptr")}
-    return ReplayBuffer(data=data, **rest)
-
-
-def _flatten(buf: ReplayBuffer) -> dict:
-    out = {"data." + k: v for k, v in buf.data._asdict().items()}
-    out.update({k: getattr(buf, k) for k in ("size", "ptr", "demo_idx", "demo_size", "demo_ptr")})
-    return out

@@ -6,7 +6,6 @@ by `reil expert train cartpole`.
 """
 from __future__ import annotations
 
-import json
 import math
 from importlib import resources
 from pathlib import Path
@@ -61,8 +60,3 @@ class DGoodSupervisor(Supervisor):
 
     def label(self, obs, info=None):
         return self.policy(obs)
-
-
-def expert_meta(name: str = EXPERT_NAME) -> dict:
-    p = expert_path(name).with_suffix(".json")
-    return json.loads(p.read_text()) if p.exists() else {}

@@ -79,6 +79,18 @@ def _walls(room: Room, far_rgba: str) -> str:
     <geom name="wall_ymin" {wall} pos="{cx} {room.y_min - t} {h}" size="{hx} {t} {h}" rgba=".6 .62 .7 1"/>"""
 
 
+def _wheel(side: str, y: float) -> str:
+    """One driven wheel: a sphere for contact (hidden), a cylinder to be seen."""
+    r = WHEEL_RADIUS
+    return f"""      <body name="wheel_{side}" pos="0 {y} 0">
+        <joint name="wheel_{side}" type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>
+        <geom name="wheel_{side}" type="sphere" size="{r}" mass="0.05" contype="1" conaffinity="0"
+              friction="1.0 0.005 0.0001" rgba="0 0 0 0" group="3"/>
+        <geom type="cylinder" size="{r} 0.008" euler="90 0 0" contype="0" conaffinity="0" mass="0"
+              rgba=".05 .05 .05 1"/>
+      </body>"""
+
+
 def _robot(x: float, y: float) -> str:
     r, half = WHEEL_RADIUS, TRACK / 2
     caster_r = 0.015
@@ -97,20 +109,8 @@ def _robot(x: float, y: float) -> str:
       <geom name="caster_back" type="sphere" size="{caster_r}" pos="-0.07 0 {caster_r - r}" mass="0"
             contype="1" conaffinity="0" condim="1" priority="1" friction="0 0 0" rgba=".4 .4 .4 1"/>
       <camera name="front" pos="0.085 0 0.09" xyaxes="0 -1 0 0.26 0 1" fovy="{CAMERA_FOVY}"/>
-      <body name="wheel_left" pos="0 {half} 0">
-        <joint name="wheel_left" type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>
-        <geom name="wheel_left" type="sphere" size="{r}" mass="0.05" contype="1" conaffinity="0"
-              friction="1.0 0.005 0.0001" rgba="0 0 0 0" group="3"/>
-        <geom type="cylinder" size="{r} 0.008" euler="90 0 0" contype="0" conaffinity="0" mass="0"
-              rgba=".05 .05 .05 1"/>
-      </body>
-      <body name="wheel_right" pos="0 {-half} 0">
-        <joint name="wheel_right" type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>
-        <geom name="wheel_right" type="sphere" size="{r}" mass="0.05" contype="1" conaffinity="0"
-              friction="1.0 0.005 0.0001" rgba="0 0 0 0" group="3"/>
-        <geom type="cylinder" size="{r} 0.008" euler="90 0 0" contype="0" conaffinity="0" mass="0"
-              rgba=".05 .05 .05 1"/>
-      </body>
+{_wheel("left", half)}
+{_wheel("right", -half)}
     </body>"""
 
 
