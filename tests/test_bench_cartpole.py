@@ -146,3 +146,52 @@ def test_performance_curve_is_trailing_moving_average_over_episodes():
     assert x[:3].tolist() == [5, 10, 10]
     assert y[:3].tolist() == [10, 15, 20]
     assert y[-1] == 40 and y[10] == pytest.approx((20 + 30 + 8 * 40) / 10)
+
+
+def _bench_args(out, *extra):
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    return p.parse_args(["--seeds", "2", "--budget", "60", "--chunk", "30", "--set", "updates_per_step=0",
+                         "--out", str(out), "--no-progress", *extra])
+
+
+def test_a_crash_keeps_the_finished_algorithms_and_resume_runs_only_the_rest(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out"
+    real = bench.run_algo
+
+    def crash_on_iarl(algo, *a, **k):
+        if algo == "iarl":
+            raise KeyboardInterrupt  # Ctrl-C, or a crash, during the second algorithm
+        return real(algo, *a, **k)
+
+    monkeypatch.setattr(bench, "run_algo", crash_on_iarl)
+    with pytest.raises(KeyboardInterrupt):
+        bench.run(_bench_args(out, "--algos", "reil,iarl"))
+    res = json.loads((out / report.RESULTS_FILE).read_text())
+    assert res["meta"]["complete"] is False and [r["algo"] for r in res["runs"]] == ["reil", "reil"]
+
+    ran = []
+    monkeypatch.setattr(bench, "run_algo", lambda algo, *a, **k: ran.append(algo) or real(algo, *a, **k))
+    bench.run(_bench_args(out, "--algos", "reil,iarl", "--resume"))
+    assert ran == ["iarl"]
+    res2 = json.loads((out / report.RESULTS_FILE).read_text())
+    assert res2["meta"]["complete"] is True and res2["meta"]["reused"] == ["reil"]
+    assert res2["runs"][:2] == res["runs"] and [r["algo"] for r in res2["runs"][2:]] == ["iarl", "iarl"]
+    assert res2["meta"]["wall_time_s"] > res2["meta"]["this_invocation_wall_time_s"]
+    assert "--resume keeps reil (2 runs)" in capsys.readouterr().err
+
+    # another config for reil: it runs again; hg-dagger was not asked for and iarl is kept
+    ran.clear()
+    bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2"))
+    assert ran == ["reil"] and "runs reil again: config differ" in capsys.readouterr().err
+    res3 = json.loads((out / report.RESULTS_FILE).read_text())
+    assert [r["algo"] for r in res3["runs"]] == ["reil", "reil", "iarl", "iarl"]
+    assert res3["meta"]["kept_from_previous"] == ["iarl"] and res3["meta"]["per_algo"]["reil"]["config"]["beta"] == 0.2
+
+
+def test_resume_refuses_a_file_that_is_not_a_results_file(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / report.RESULTS_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match="is not a results file"):
+        bench.run(_bench_args(out, "--algos", "reil", "--resume"))

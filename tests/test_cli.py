@@ -35,6 +35,18 @@ def test_bad_train_input_is_one_line_error(tmp_path, args, needle):
     assert not (tmp_path / "run").exists(), "nothing may be written on bad input"
 
 
+@pytest.mark.parametrize("args,needle", [
+    (("cartpole", "--algos", "dagger"), "unknown algorithm"),
+    (("cartpole", "--seeds", "0"), "--seeds"),
+    (("cartpole", "--set", "gamma=1.5"), "gamma"),
+    (("nav", "--task", "oa", "--algos", "dagger"), "dagger"),
+])
+def test_bad_bench_input_is_one_line_error(tmp_path, args, needle):
+    r = reil("bench", *args, "--out", str(tmp_path / "out"))
+    assert_one_line_error(r, needle)
+    assert not (tmp_path / "out").exists(), "nothing may be written on bad input"
+
+
 def test_missing_run_dir_is_one_line_error(tmp_path):
     assert_one_line_error(reil("eval", str(tmp_path / "nope")), "not found")
     assert_one_line_error(reil("train", "--resume", str(tmp_path / "nope")), "not found")

@@ -9,6 +9,7 @@ It writes `results.json`, `table.md` and `supervised_vs_performance.png` to `--o
 """
 from __future__ import annotations
 
+import json
 import os
 import platform
 import sys
@@ -39,6 +40,9 @@ def add_arguments(p) -> None:
                    help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
     p.add_argument("--no-compact", action="store_true",
                    help="keep finished runs in the batch to the end (default: shrink the batch as runs finish)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the algorithms already in --out/results.json that were run with the same seeds, "
+                        "budget and config, and run only the others (the files are written after every algorithm)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -196,46 +200,116 @@ def run(args) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
+    previous = report.read_results(out) if args.resume else None
+    settings = {"seeds": seeds, "budget": args.budget, "success_len": args.success_len,
+                "shared_step": not args.per_seed_step}
+    reused = _reusable(previous, algos, settings, overrides)
+    kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
+
     t0 = time.perf_counter()
-    results = []
-    with _progress(not args.no_progress, args.budget, algos) as progress:
+    results: list[dict] = []
+    with _progress(not args.no_progress, args.budget, [a for a in algos if a not in reused]) as progress:
         for a in algos:
-            results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
-                                    shared_step=not args.per_seed_step, success_len=args.success_len,
-                                    compact=not args.no_compact,
-                                    progress=progress))
-    wall = time.perf_counter() - t0
-    meta = {"command": "reil bench cartpole " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["bench", "cartpole"]
-                                                          else sys.argv[1:]),
-            "argv": sys.argv, "machine": _machine(), "wall_time_s": round(wall, 3), "budget": args.budget,
-            "seeds": seeds, "algos": algos, "overrides": overrides, "chunk": args.chunk,
-            "shared_step": not args.per_seed_step, "success_len": args.success_len, "compact": not args.no_compact,
-            "per_algo": {r["algo"]: {k: r[k] for k in ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config")}
-                         for r in results}}
+            if a in reused:
+                results.append(reused[a])
+            else:
+                ta = time.perf_counter()
+                results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
+                                        shared_step=not args.per_seed_step, success_len=args.success_len,
+                                        compact=not args.no_compact, progress=progress))
+                results[-1].update(settings, wall_s=round(time.perf_counter() - ta, 3))
+            # after every algorithm: a crash or Ctrl-C later loses only the algorithm then running
+            files = _write(out, args, overrides, results, kept, previous, time.perf_counter() - t0,
+                           complete=a == algos[-1])
     runs = [r for res in results for r in res["runs"]]
-    files = report.write_all(out, runs, meta)
     summary = report.summary(runs)
-    return {"out": str(out), "wall_time_s": round(wall, 3), "budget": args.budget, "seeds": len(seeds),
+    return {"out": str(out), "wall_time_s": round(time.perf_counter() - t0, 3), "budget": args.budget,
+            "seeds": len(seeds), "reused": sorted(reused),
             "algos": {a: {k: summary[a][k] for k in ("success", "n", "supervised_mean", "supervised_std",
                                                       "env_steps_mean")} for a in algos},
             "timing": {r["algo"]: {k: r[k] for k in ("compile_s", "run_s", "steps_run")} for r in results},
             "files": files}
 
 
+PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
+                 "seeds", "budget", "success_len", "shared_step", "wall_s", "command")
+
+
+def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,
+           wall: float, complete: bool) -> list[str]:
+    from reil.bench import report
+
+    command = "reil bench cartpole " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["bench", "cartpole"] else sys.argv[1:])
+    per_algo = {r["algo"]: {"command": command, **{k: r[k] for k in PER_ALGO_KEYS if k in r}} for r in results}
+    kept_algos = list(dict.fromkeys(r["algo"] for r in kept))
+    per_algo.update({a: previous["meta"]["per_algo"][a] for a in kept_algos if a in previous["meta"]["per_algo"]})
+    earlier = [a for a in per_algo if a in kept_algos or any(r["algo"] == a and r.get("reused") for r in results)]
+    meta = {"command": command, "argv": sys.argv, "machine": _machine(),
+            # the time the whole table took: this invocation plus what it reused or kept
+            "wall_time_s": round(wall + sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in earlier), 3),
+            "this_invocation_wall_time_s": round(wall, 3), "complete": complete, "budget": args.budget,
+            "seeds": results[0]["seeds"], "algos": [r["algo"] for r in results],
+            "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
+            "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
+            "success_len": args.success_len, "compact": not args.no_compact, "per_algo": per_algo}
+    return report.write_all(out, [r for res in results for r in res["runs"]] + kept, meta)
+
+
+def _wall(per_algo: dict) -> float:
+    """Wall time of one algorithm in a file written before `wall_s` was recorded."""
+    return round(sum(per_algo.get(k, 0.0) for k in ("setup_s", "compile_s", "run_s")), 3)
+
+
+def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> dict:
+    """The algorithms of `previous` that `--resume` keeps: run with the same seeds, budget,
+    success length, update-counter mode and resolved config as this invocation would use."""
+    if previous is None:
+        return {}
+    from reil.algorithms.config import make_config
+    from reil.bench.report import RESULTS_FILE
+
+    meta, out = previous["meta"], {}
+    for a in algos:
+        pa, runs = meta["per_algo"].get(a), [r for r in previous["runs"] if r["algo"] == a]
+        if pa is None or not runs:
+            continue
+        mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
+        theirs = {**{k: pa.get(k, meta.get(k)) for k in settings}, "config": pa.get("config")}
+        differ = [k for k in mine if theirs[k] != mine[k]]
+        if differ:
+            print(f"reil bench cartpole: --resume runs {a} again: {', '.join(differ)} differ from the {RESULTS_FILE} in "
+                  f"--out", file=sys.stderr)
+            continue
+        print(f"reil bench cartpole: --resume keeps {a} ({len(runs)} runs) from the {RESULTS_FILE} in --out",
+              file=sys.stderr)
+        out[a] = {**{k: pa[k] for k in PER_ALGO_KEYS if k in pa}, **theirs, "algo": a, "runs": runs, "reused": True,
+                  "wall_s": pa.get("wall_s", _wall(pa)), "command": pa.get("command", meta.get("command"))}
+    return out
+
+
 class _progress:
-    """A rich bar per algorithm over the step budget; a no-op when disabled."""
+    """A rich bar per algorithm over the step budget on a terminal; in a log file (stderr not a
+    terminal, e.g. `nohup` or CI) a plain line at most every `LOG_EVERY_S` seconds and when an
+    algorithm finishes; a no-op when disabled."""
+
+    LOG_EVERY_S = 30.0
 
     def __init__(self, enabled: bool, budget: int, algos):
         self.enabled, self.budget, self.algos = enabled, budget, algos
         self.tasks: dict = {}
+        self.p = None
 
     def __enter__(self):
         if not self.enabled:
             return None
+        console = _stderr_console()
+        if not console.is_terminal:
+            self.t0, self.last = time.perf_counter(), -self.LOG_EVERY_S
+            return self.log_line
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                          TextColumn("steps"), TimeElapsedColumn(), console=_stderr_console())
+                          TextColumn("steps"), TimeElapsedColumn(), console=console)
         self.p.start()
         for a in self.algos:
             self.tasks[a] = self.p.add_task(f"{a:<14} done 0", total=self.budget)
@@ -245,8 +319,15 @@ class _progress:
         self.p.update(self.tasks[algo], completed=self.budget if done == n else steps,
                       description=f"{algo:<14} done {done}/{n}")
 
+    def log_line(self, algo: str, steps: int, done: int, n: int) -> None:
+        now = time.perf_counter() - self.t0
+        if done == n or now - self.last >= self.LOG_EVERY_S:
+            self.last = now
+            print(f"[{now:7.0f} s] {algo}: step {steps}/{self.budget} of the budget, {done}/{n} runs over",
+                  file=sys.stderr, flush=True)
+
     def __exit__(self, *exc):
-        if self.enabled:
+        if self.p is not None:
             self.p.stop()
         return False
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from reil.data.atomic import atomic_write
+
 RESULTS_FILE = "results.json"
 TABLE_FILE = "table.md"
 FIGURE_FILE = "supervised_vs_performance.png"
@@ -134,6 +136,9 @@ def plot(path: Path, runs: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.png")
+
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     xmax = max((sum(r["episode_supervised_steps"]) for r in runs), default=1)
     grid = np.linspace(0, max(xmax, 1), 400)
@@ -146,8 +151,9 @@ def plot(path: Path, runs: list[dict]) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(tmp)
     plt.close(fig)
+    tmp.replace(path)
 
 
 def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
@@ -155,10 +161,26 @@ def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
     out = Path(out)
     results = {"meta": meta, "summary": summary(runs), "welch_tests": welch_tests(runs), "runs": runs}
     paths = [out / RESULTS_FILE, out / TABLE_FILE, out / FIGURE_FILE]
-    paths[0].write_text(json.dumps(results, indent=1))
-    paths[1].write_text(table_md(runs, meta))
+    # atomic: the files are rewritten after every algorithm of a multi-hour table, and a crash
+    # during a rewrite must not take the finished algorithms with it
+    atomic_write(paths[0], json.dumps(results, indent=1).encode())
+    atomic_write(paths[1], table_md(runs, meta).encode())
     plot(paths[2], runs)
     return [str(p) for p in paths]
+
+
+def read_results(out: Path) -> dict | None:
+    """The `results.json` in `out`, or None when there is none; a file that is not one gives a
+    ValueError naming it."""
+    path = Path(out) / RESULTS_FILE
+    if not path.exists():
+        return None
+    try:
+        res = json.loads(path.read_text())
+        res["meta"]["per_algo"], res["runs"]  # noqa: B018 - the keys a resume needs
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path} is not a results file of `reil bench cartpole` ({type(e).__name__}: {e})") from e
+    return res
 
 
 def _finite(v) -> float | None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from reil.cli.main import import_optional
+from reil.cli.main import UserError, import_optional
 
 BENCHES = {
     "throughput": "reil.bench.throughput",
@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
 
 
 def _run(mod, args) -> int:
-    result = mod.run(args)
+    try:
+        result = mod.run(args)
+    except (ValueError, FileNotFoundError) as e:  # bad names, values or files: one line, not a traceback
+        raise UserError(str(e)) from e
     print(json.dumps(result, indent=None, sort_keys=False))
     return 0
