@@ -193,6 +193,21 @@ def expert_demo(task: str, env, supervisor, seed: int) -> dict:
     return as_demo(episode_record(ep))
 
 
+def expert_memory(task: str, n: int, settings: NavSettings, seed: int = 77_000) -> SequenceMemory:
+    """`n` whole-task supervisor episodes of `task` as a sequence memory (no demonstration part):
+    offline behaviour-cloning data."""
+    env, sup = make_env(task), _supervisor()
+    memory = sequence_memory_init(n, settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
+    try:
+        for i in range(n):
+            ep = run_episode(env, ZeroAgent(2), AlwaysInControl(sup), seed=seed + i, max_steps=settings.max_steps,
+                             keep_info=True)
+            memory = sequence_memory_add(memory, pack_sequence(None, episode_record(ep), settings.seq_len))
+    finally:
+        env.close()
+    return memory
+
+
 # ---------------------------------------------------------------------- between episodes
 def store_and_train(learner: SequenceLearner, state, memory: SequenceMemory, record: dict, demo: dict | None, key,
                     seq_len: int, *, train: bool = True):
