@@ -52,7 +52,7 @@ def add_nav_learner_args(p) -> None:
     g.add_argument("--tc-length", type=int, default=CPU_SETTINGS["tc_length"])
     g.add_argument("--tc-filters", type=int, default=CPU_SETTINGS["tc_filters"])
     g.add_argument("--critic-hidden", type=int, default=CPU_SETTINGS["critic_hidden"])
-    g.add_argument("--batch-size", type=int, default=None, help="default: the paper's 32")
+    g.add_argument("--batch-size", type=int, default=CPU_SETTINGS["batch_size"], help="sequences per minibatch (the paper's: 32)")
     g.add_argument("--epochs-per-episode", type=int, default=None, help="default: the paper's 10")
     g.add_argument("--demo", choices=TEACHABLE_DEMOS, default=NavSettings.demo,
                    help="demonstration that conditions each episode")

@@ -34,9 +34,12 @@ from reil.interaction.nav_online import (
 )
 from reil.teleop.session import Session
 
-# Sizes meant for a CPU (the paper's are NavSettings' defaults); between-episode training time
-# at these sizes has not been measured yet (a 75-step episode lasts 37 s at 2 Hz).
-CPU_SETTINGS = dict(latent=32, tc_length=16, tc_filters=16, critic_hidden=32, chunk_blocks=4)
+# Sizes meant for a CPU (the paper's are NavSettings' defaults, which need a GPU: about 5 s a
+# minibatch here). With these, the offline BC probe (docs/results/nav) learns the supervisor's
+# speed in about 50 updates; between episodes the paper's 10 epochs are 10 minibatch updates
+# while the memory holds up to 8 episodes. `chunk_blocks=1`: a chunk is rounded up to whole
+# blocks, so larger chunks would train more than the schedule asks for.
+CPU_SETTINGS = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1)
 MEMORY_CAPACITY = 100  # sequences; a ring beyond (SPEC 4's online runs have 100 episodes)
 TEACHABLE_DEMOS = ("last-success", "none")  # "expert" needs a simulated whole-task demonstration first
 
