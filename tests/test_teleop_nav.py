@@ -17,7 +17,7 @@ from reil.supervisors.human import NAV_CONTROLS, HumanSupervisor, KeyboardTeleop
 from reil.teleop.nav import NavLearning, NavSession, new_nav_run
 from reil.teleop.window import NAV_SCENE, PacedEnv, TeleopWindow, nav_scene
 
-TINY = NavSettings(latent=8, tc_length=4, tc_filters=4, critic_hidden=8, batch_size=2, epochs_per_episode=8,
+TINY = NavSettings(latent=8, tc_length=4, tc_filters=4, critic_hidden=8, batch_size=2, epochs_per_episode=64,
                    chunk_blocks=1, max_steps=6)
 FAST = 100.0  # x the 2 Hz control rate
 
@@ -80,7 +80,7 @@ def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_
     print(f"\nfps while training between episodes: {[round(x[2], 1) for x in training]} "
           f"over {[round(x[1], 2) for x in training]} s; while compiling at start: "
           f"{[round(x[2], 1) for x in between_runs if x[0] == 'compiling...']}")
-    for _, seconds, fps in training:  # each: 8 epochs of compiled chunks (compiled before episode 1)
+    for _, seconds, fps in training:  # each: 64 epochs of compiled chunks (compiled before episode 1)
         assert seconds > 0.2 and fps >= 30.0
 
     resumed = NavLearning(RunDir.open(tmp_path / "run"))

@@ -319,10 +319,16 @@ class SequenceLearner:
 
     @functools.partial(jax.jit, static_argnums=0)
     def train_chunk(self, state: LearnerState, memory: SequenceMemory, key):
-        """`chunk_blocks` TD3 blocks in one compiled call; metrics of the last block."""
-        state, metrics = jax.lax.scan(lambda st, k: self.train_block(st, memory, k), state,
-                                      jax.random.split(key, self.chunk_blocks))
-        return state, jax.tree.map(lambda x: x[-1], metrics)
+        """`chunk_blocks` TD3 blocks in one compiled call; metrics of the last block.
+
+        A Python loop, not `lax.scan`: XLA's CPU backend ran this model's updates about 20x
+        slower inside a while loop (a ReIL block at the CPU sizes: 16 s in a scan, 0.8 s
+        unrolled), so the blocks are unrolled; compile time grows with `chunk_blocks`.
+        """
+        metrics = None
+        for k in jax.random.split(key, self.chunk_blocks):
+            state, metrics = self.train_block(state, memory, k)
+        return state, metrics
 
     def n_chunks(self, n_updates: int) -> int:
         """Chunks that cover `n_updates` learner updates (rounded up to whole chunks)."""
