@@ -96,29 +96,57 @@ def bench_loop(steps: int) -> dict:
             "loop_realtime_factor": done / dt * 0.02}
 
 
-def bench_reference(path: Path, updates: int, threads: int | None = None) -> dict:
-    cmd = [sys.executable, str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
+def one_core() -> int:
+    """The core a pinned measurement runs on: the last one this process may use."""
+    return max(os.sched_getaffinity(0))
+
+
+def _pin_prefix(core: int | None) -> list[str]:
+    # `sched_setaffinity` before anything starts a thread: every thread the process makes later
+    # (XLA's or PyTorch's pools) inherits the one core
+    return [] if core is None else ["-c", f"import os, runpy, sys; os.sched_setaffinity(0, {{{core}}}); "
+                                          f"sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"]
+
+
+def bench_reference(path: Path, updates: int, threads: int | None = None, core: int | None = None) -> dict:
+    cmd = [sys.executable, *_pin_prefix(core), str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
     env = dict(os.environ)
     if threads is not None:
         env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=True, env=env).stdout
-        return json.loads(out.strip().splitlines()[-1])
+        return {**json.loads(out.strip().splitlines()[-1]), "pinned_core": core}
     except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
-        return {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+        return {"error": f"{type(e).__name__}: {str(e)[:200]}", "threads_env": threads, "pinned_core": core}
 
 
-def best_reference(path: Path, updates: int) -> dict:
-    """The reference at its default thread count and on one thread; the faster one counts.
+def best_reference(path: Path, updates: int, core: int) -> dict:
+    """The reference at its default thread count, on one thread, and on one thread pinned to
+    one core (as our pinned figures); the fastest counts.
 
     PyTorch's thread pool can spin badly on a loaded 2-core machine (seen: 12 updates/s with
     two threads vs about 400 otherwise), which would inflate our ratio; taking its best keeps
     the comparison conservative.
     """
-    runs = [bench_reference(path, updates), bench_reference(path, updates, threads=1)]
+    runs = [bench_reference(path, updates), bench_reference(path, updates, threads=1),
+            bench_reference(path, updates, threads=1, core=core)]
     ok = [r for r in runs if "updates_per_s" in r]
     best = max(ok, key=lambda r: r["updates_per_s"]) if ok else runs[0]
     return {**best, "runs": runs}
+
+
+def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
+    """`bench_learner` and `bench_loop` in a child process pinned to one core. The learner and
+    the loop are single-threaded work; on a 2-core machine XLA's worker threads otherwise hand
+    each small kernel across cores (measured: about 155 us per update pinned, 185-225 us and
+    noisier unpinned, same code)."""
+    code = (f"import os, json; os.sched_setaffinity(0, {{{core}}}); from reil.bench import throughput as t; "
+            f"print(json.dumps({{**t.bench_learner({updates}), **t.bench_loop({loop_steps})}}))")
+    try:
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
+        return {"error": f"{type(e).__name__}: {str(e)[-300:]}"}
 
 
 def run(args) -> dict:
@@ -130,15 +158,24 @@ def run(args) -> dict:
                                               "jax": jax.__version__, "device": str(jax.devices()[0]),
                                               # other work on the machine slows both sides alike
                                               "load_average_1min": round(os.getloadavg()[0], 2)}}
-    out.update(bench_learner(args.updates))
-    out.update(bench_loop(args.loop_steps))
+    core = one_core()
+    unpinned = {**bench_learner(args.updates), **bench_loop(args.loop_steps)}
+    pinned = bench_pinned(args.updates, args.loop_steps, core)
+    # the headline figures are the better of the two ways to run (the reference gets the same)
+    for k in ("learner_updates_per_s", "loop_env_steps_per_s"):
+        out[k] = max(unpinned[k], pinned.get(k, 0.0))
+    out["learner_us_per_update"] = 1e6 / out["learner_updates_per_s"]
+    out["loop_updates_per_env_step"] = unpinned["loop_updates_per_env_step"]
+    out["loop_realtime_factor"] = out["loop_env_steps_per_s"] * 0.02
+    out["unpinned"], out["pinned_one_core"] = unpinned, {**pinned, "core": core}
     ref = None if args.no_reference else find_reference(args.reference)
     if ref is None:
         out["reference"] = "not available" if not args.no_reference else "skipped"
     else:
-        r = best_reference(ref, min(args.updates, 3000))
+        r = best_reference(ref, min(args.updates, 3000), core)
         out["reference"] = r
         if "updates_per_s" in r:
             out["reference_updates_per_s"] = r["updates_per_s"]
             out["learner_speedup_vs_reference"] = out["learner_updates_per_s"] / r["updates_per_s"]
+            out["learner_speedup_vs_reference_unpinned"] = unpinned["learner_updates_per_s"] / r["updates_per_s"]
     return out
