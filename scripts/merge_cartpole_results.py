@@ -24,7 +24,10 @@ def main(argv: list[str]) -> int:
     meta = {**parts[0], "command": " && ".join(p["command"] for p in parts),
             "algos": [a for p in parts for a in p["algos"]],
             "wall_time_s": round(sum(p["wall_time_s"] for p in parts), 3),
-            "per_algo": {k: v for p in parts for k, v in p["per_algo"].items()},
+            # each part's seeds and budget go with its algorithms (parts may differ in seeds)
+            "per_algo": {k: {"seeds": p["seeds"], "budget": p["budget"], "command": p["command"], **v}
+                         for p in parts for k, v in p["per_algo"].items()},
+            "seeds_per_algo": {a: len(p["seeds"]) for p in parts for a in p["algos"]},
             "merged_from": [str(d) for d in dirs]}
     out.mkdir(parents=True, exist_ok=True)
     for p in report.write_all(out, runs, meta):
