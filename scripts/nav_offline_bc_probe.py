@@ -18,30 +18,24 @@ import time
 import jax
 import numpy as np
 
-from reil.interaction.loop import run_episode
-from reil.interaction.nav_online import (
-    NavSettings, SequenceAgent, _supervisor, expert_memory, make_env, nav_metrics, train_offline,
-)
+from reil.interaction.nav_online import NavSettings, expert_memory, train_offline
+from reil.interaction.nav_online import evaluate as nav_evaluate
 
 SMALL = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1, demo="none")
 
 
 def evaluate(learner, state, task: str, n: int, settings: NavSettings) -> dict:
-    """`n` episodes of the fixed policy with the supervisor watching (seeds unlike the data's)."""
-    env, sup = make_env(task), _supervisor()
-    rows, agent_a, labels = [], [], []
-    try:
-        for i in range(n):
-            agent = SequenceAgent(learner.policy(state, capacity=settings.seq_len), None)
-            ep = run_episode(env, agent, sup, seed=500_000 + i, max_steps=settings.max_steps, on_step=agent.observe,
-                             keep_info=True)
-            rows.append({**nav_metrics(ep), "success": bool(ep.steps[-1].info.get("success", False))})
-            for s in ep.steps:
-                if s.f_demo < 0.5 and s.label is not None:
-                    agent_a.append(s.agent_action)
-                    labels.append(s.label)
-    finally:
-        env.close()
+    """`nav_online.evaluate` (supervisor watching, seeds unlike the data's), summarised, plus
+    the agent-proposed actions and the supervisor's labels on agent steps."""
+    agent_a, labels = [], []
+
+    def keep(ep):
+        for s in ep.steps:
+            if s.f_demo < 0.5 and s.label is not None:
+                agent_a.append(s.agent_action)
+                labels.append(s.label)
+
+    rows = nav_evaluate(learner, state, [task], n, seed=0, settings=settings, on_episode=keep)
     mean = lambda k: round(float(np.mean([r[k] for r in rows])), 3)  # noqa: E731
     return {"episode_length": mean("episode_length"), "supervised_steps": mean("supervised_steps"),
             "action_error": mean("action_error"), "success": sum(r["success"] for r in rows), "episodes": n,

@@ -9,28 +9,19 @@ import jax
 import numpy as np
 import pytest
 
-from reil.interaction.loop import run_episode
-from reil.interaction.nav_online import (
-    NavSettings, SequenceAgent, _supervisor, expert_memory, make_env, nav_metrics, train_offline,
-)
+from reil.interaction.nav_online import NavSettings, evaluate, expert_memory, train_offline
 
 SMALL = NavSettings(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1,
                     demo="none", max_steps=40)
 
 
 def drive(learner, state, n=3):
-    env, sup = make_env("oa"), _supervisor()
-    sup_steps, v = [], []
-    try:
-        for i in range(n):
-            agent = SequenceAgent(learner.policy(state, capacity=SMALL.seq_len), None)
-            ep = run_episode(env, agent, sup, seed=500_000 + i, max_steps=SMALL.max_steps, on_step=agent.observe,
-                             keep_info=True)
-            sup_steps.append(nav_metrics(ep)["supervised_steps"])
-            v += [s.agent_action[0] for s in ep.steps if s.f_demo < 0.5]
-    finally:
-        env.close()
-    return float(np.mean(sup_steps)), float(np.mean(v))
+    """Mean supervised steps per episode and the agent's mean proposed speed on its own steps,
+    with the supervisor watching (`nav_online.evaluate`)."""
+    v = []
+    rows = evaluate(learner, state, ["oa"], n, seed=0, settings=SMALL,
+                    on_episode=lambda ep: v.extend(s.agent_action[0] for s in ep.steps if s.f_demo < 0.5))
+    return float(np.mean([r["supervised_steps"] for r in rows])), float(np.mean(v))
 
 
 @pytest.fixture(scope="module")

@@ -243,10 +243,11 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
     per_algo = {r["algo"]: {"command": command, **{k: r[k] for k in PER_ALGO_KEYS if k in r}} for r in results}
     kept_algos = list(dict.fromkeys(r["algo"] for r in kept))
     per_algo.update({a: previous["meta"]["per_algo"][a] for a in kept_algos if a in previous["meta"]["per_algo"]})
-    earlier = [a for a in per_algo if a in kept_algos or any(r["algo"] == a and r.get("reused") for r in results)]
+    # the time the whole table took: this invocation plus what it reused or kept
+    earlier_s = (sum(r["wall_s"] for r in results if r.get("reused"))
+                 + sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in kept_algos if a in per_algo))
     meta = {"command": command, "argv": sys.argv, "machine": _machine(),
-            # the time the whole table took: this invocation plus what it reused or kept
-            "wall_time_s": round(wall + sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in earlier), 3),
+            "wall_time_s": round(wall + earlier_s, 3),
             "this_invocation_wall_time_s": round(wall, 3), "complete": complete, "budget": args.budget,
             "seeds": results[0]["seeds"], "algos": [r["algo"] for r in results],
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,

@@ -101,23 +101,30 @@ def one_core() -> int:
     return max(os.sched_getaffinity(0))
 
 
-def _pin_prefix(core: int | None) -> list[str]:
-    # `sched_setaffinity` before anything starts a thread: every thread the process makes later
-    # (XLA's or PyTorch's pools) inherits the one core
-    return [] if core is None else ["-c", f"import os, runpy, sys; os.sched_setaffinity(0, {{{core}}}); "
-                                          f"sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"]
+def _python(core: int | None, program: str) -> list[str]:
+    """`python -c PROGRAM`, first pinned to `core` where given: `sched_setaffinity` before
+    anything starts a thread, so every thread the process makes later (XLA's or PyTorch's
+    pools) inherits the one core."""
+    pin = "" if core is None else f"import os; os.sched_setaffinity(0, {{{core}}}); "
+    return [sys.executable, "-c", pin + program]
+
+
+def _json_of(cmd: list[str], env: dict | None = None, timeout: float = 900) -> dict:
+    """The JSON object on the last stdout line of `cmd`, or `{"error": ...}`."""
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=True, env=env).stdout
+        return json.loads(out.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
+        return {"error": f"{type(e).__name__}: {str(e)[-300:]}"}
 
 
 def bench_reference(path: Path, updates: int, threads: int | None = None, core: int | None = None) -> dict:
-    cmd = [sys.executable, *_pin_prefix(core), str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
+    run_script = "import runpy, sys; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
+    cmd = _python(core, run_script) + [str(path), "--hidden", "100", "--batch", "24", "--updates", str(updates)]
     env = dict(os.environ)
     if threads is not None:
         env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=True, env=env).stdout
-        return {**json.loads(out.strip().splitlines()[-1]), "pinned_core": core}
-    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
-        return {"error": f"{type(e).__name__}: {str(e)[:200]}", "threads_env": threads, "pinned_core": core}
+    return {**_json_of(cmd, env), "threads_env": threads, "pinned_core": core}
 
 
 def best_reference(path: Path, updates: int, core: int) -> dict:
@@ -140,13 +147,9 @@ def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
     the loop are single-threaded work; on a 2-core machine XLA's worker threads otherwise hand
     each small kernel across cores (measured: about 155 us per update pinned, 185-225 us and
     noisier unpinned, same code)."""
-    code = (f"import os, json; os.sched_setaffinity(0, {{{core}}}); from reil.bench import throughput as t; "
-            f"print(json.dumps({{**t.bench_learner({updates}), **t.bench_loop({loop_steps})}}))")
-    try:
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800, check=True)
-        return json.loads(out.stdout.strip().splitlines()[-1])
-    except (subprocess.SubprocessError, json.JSONDecodeError, IndexError, OSError) as e:
-        return {"error": f"{type(e).__name__}: {str(e)[-300:]}"}
+    return _json_of(_python(core, "import json; from reil.bench import throughput as t; "
+                                  f"print(json.dumps({{**t.bench_learner({updates}), **t.bench_loop({loop_steps})}}))"),
+                    timeout=1800)
 
 
 def run(args) -> dict:

@@ -187,10 +187,15 @@ def _outcome(ep: Episode) -> dict:
     return {"success": bool(info.get("success", False)), "failure": info.get("failure") or None}
 
 
+def supervisor_record(env, supervisor, seed: int, max_steps: int = MAX_STEPS) -> dict:
+    """One whole-task supervisor episode (the supervisor drives every step) as a record."""
+    ep = run_episode(env, ZeroAgent(2), AlwaysInControl(supervisor), seed=seed, max_steps=max_steps, keep_info=True)
+    return episode_record(ep)
+
+
 def expert_demo(task: str, env, supervisor, seed: int) -> dict:
-    """One whole-task supervisor demonstration (supervisor drives every step)."""
-    ep = run_episode(env, ZeroAgent(2), AlwaysInControl(supervisor), seed=seed, max_steps=MAX_STEPS, keep_info=True)
-    return as_demo(episode_record(ep))
+    """One whole-task supervisor demonstration."""
+    return as_demo(supervisor_record(env, supervisor, seed))
 
 
 def expert_memory(task: str, n: int, settings: NavSettings, seed: int = 77_000) -> SequenceMemory:
@@ -200,9 +205,8 @@ def expert_memory(task: str, n: int, settings: NavSettings, seed: int = 77_000) 
     memory = sequence_memory_init(n, settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
     try:
         for i in range(n):
-            ep = run_episode(env, ZeroAgent(2), AlwaysInControl(sup), seed=seed + i, max_steps=settings.max_steps,
-                             keep_info=True)
-            memory = sequence_memory_add(memory, pack_sequence(None, episode_record(ep), settings.seq_len))
+            rec = supervisor_record(env, sup, seed + i, settings.max_steps)
+            memory = sequence_memory_add(memory, pack_sequence(None, rec, settings.seq_len))
     finally:
         env.close()
     return memory
@@ -326,10 +330,12 @@ def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
 
 
 def evaluate(learner: SequenceLearner, state, tasks: Sequence[str], n_episodes: int, seed: int = 0,
-             settings: NavSettings | None = None, demos: dict | None = None) -> list[dict]:
+             settings: NavSettings | None = None, demos: dict | None = None,
+             on_episode: Callable[[Episode], None] | None = None) -> list[dict]:
     """Episodes of a fixed policy with the supervisor watching (it still takes over; labels on
     agent steps give the action error). Seeds differ from the online run's. Conditioned on
-    `demos[task]` where given, then on its own latest successful episode ("last-success")."""
+    `demos[task]` where given, then on its own latest successful episode ("last-success").
+    `on_episode` sees each finished `Episode` (its steps), for figures beyond the rows."""
     settings = settings or NavSettings()
     tasks = tuple(tasks)
     envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
@@ -344,6 +350,8 @@ def evaluate(learner: SequenceLearner, state, tasks: Sequence[str], n_episodes: 
             agent = SequenceAgent(policy, demo)
             ep = run_episode(envs[task], agent, sup, seed=500_000 + 1000 * seed + i, max_steps=settings.max_steps,
                              on_step=agent.observe, keep_info=True)
+            if on_episode is not None:
+                on_episode(ep)
             out = _outcome(ep)
             if settings.demo == "last-success" and out["success"]:
                 demos[task] = as_demo(episode_record(ep))
@@ -409,5 +417,6 @@ def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supe
 
 
 __all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "make_learner", "make_env",
-           "episode_record", "as_demo", "store_and_train", "next_demo", "nav_metrics", "expert_demo", "run_online", "merge_memories",
+           "episode_record", "as_demo", "store_and_train", "next_demo", "nav_metrics", "expert_demo", "supervisor_record",
+           "expert_memory", "run_online", "merge_memories",
            "train_offline", "evaluate", "run_task_queue", "TF_THRESHOLD"]
