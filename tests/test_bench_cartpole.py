@@ -140,6 +140,19 @@ def test_welch_tests_and_summary_use_successful_runs_only():
     assert t["t"] == pytest.approx(ref.statistic) and t["p"] == pytest.approx(ref.pvalue)
 
 
+def test_supervised_steps_in_full_length_episodes():
+    # a short episode that falls (3 supervised), a 3000-step episode with take-overs (40), the success
+    ok = {"algo": "a", "seed": 0, "success": True, "supervised_steps": 43, "env_steps": 6012, "episodes": 3,
+          "episode_lengths": [12, 3000, 3000], "episode_supervised_steps": [3, 40, 0]}
+    assert report.supervised_in_full_episodes(ok) == 40
+    assert report.supervised_in_full_episodes({**ok, "episode_lengths": [12, 2999, 3000]}) == 0
+    two = [ok, {**ok, "seed": 1, "episode_supervised_steps": [3, 20, 0], "supervised_steps": 23}]
+    assert report.summary(two)["a"]["supervised_in_full_episodes_mean"] == 30.0
+    # runs without per-episode lists (older files) give no figure rather than a wrong one
+    assert report.summary([{k: v for k, v in ok.items() if not k.startswith("episode_")}])["a"][
+        "supervised_in_full_episodes_mean"] is None
+
+
 def test_performance_curve_is_trailing_moving_average_over_episodes():
     run = {"episode_lengths": [10, 20, 30] + [40] * 10, "episode_supervised_steps": [5, 5, 0] + [1] * 10}
     x, y = report.performance_curve(run, n=10)

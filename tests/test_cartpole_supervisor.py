@@ -1,5 +1,8 @@
 """The simulated CartPole supervisor: D_good take-over/hand-back, the shipped expert."""
+import json
 import math
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -62,3 +65,14 @@ def test_shipped_expert_balances_3000_steps_from_reset():
 
     assert balance_successes(actor_from_meta(meta).apply, params, n_trials=40, seed=777) >= 38
     assert meta["trained_with"]["command"].startswith("reil expert train cartpole")
+
+
+def test_expert_check_reports_balance_and_edge_recoveries():
+    # `reil expert check` is the command behind the docs' "100/100 from reset, 160/200 edge states";
+    # the edge figure is where take-overs start, and 150 is what `reil expert train` requires
+    r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["trials"] == 4 and out["balanced_3000_steps"] == 4
+    assert out["edge_trials"] == 200 and 150 <= out["edge_recovered"] <= 200

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from reil.data.atomic import atomic_write
+from reil.envs.cartpole import MAX_EPISODE_STEPS
 
 RESULTS_FILE = "results.json"
 TABLE_FILE = "table.md"
@@ -44,9 +45,24 @@ def _mean_std(x) -> tuple[float | None, float | None]:
     return float(x.mean()), (float(x.std(ddof=1)) if len(x) > 1 else None)
 
 
+def supervised_in_full_episodes(run: dict, limit: int = MAX_EPISODE_STEPS) -> int | None:
+    """Supervised steps of `run` spent in episodes that lasted the whole episode limit.
+
+    Such an episode balanced the pole to the end but was not a success because the supervisor
+    took over on the way: the agent kept drifting out of `D_good` and back. It tells apart the
+    two ways supervised steps pile up - take-overs in short episodes that end in a fall, and
+    repeated take-overs at the edge of `D_good` by an agent that nearly balances. `None` when
+    the run has no per-episode lists.
+    """
+    if "episode_lengths" not in run:
+        return None
+    return int(sum(s for n, s in zip(run["episode_lengths"], run["episode_supervised_steps"]) if n >= limit))
+
+
 def summary(runs: list[dict]) -> dict:
     """Per algorithm: success count, runs, supervised steps mean/std over successful runs, and
-    environment steps / episodes of those runs."""
+    environment steps / episodes of those runs, and how many of those supervised steps fell in
+    full-length episodes (`supervised_in_full_episodes`)."""
     out = {}
     for a in _algos(runs):
         rs = [r for r in runs if r["algo"] == a]
@@ -54,9 +70,12 @@ def summary(runs: list[dict]) -> dict:
         m, s = _mean_std([r["supervised_steps"] for r in ok])
         em, _ = _mean_std([r["env_steps"] for r in ok])
         epm, _ = _mean_std([r["episodes"] for r in ok])
+        full = [supervised_in_full_episodes(r) for r in ok]
+        fm, _ = _mean_std([f for f in full if f is not None]) if all(f is not None for f in full) else (None, None)
         out[a] = {"success": len(ok), "n": len(rs), "supervised_mean": _round(m), "supervised_std": _round(s),
                   "env_steps_mean": _round(em), "episodes_mean": _round(epm),
-                  "env_steps_max": max((r["env_steps"] for r in ok), default=None)}
+                  "env_steps_max": max((r["env_steps"] for r in ok), default=None),
+                  "supervised_in_full_episodes_mean": _round(fm)}
     return out
 
 
@@ -85,14 +104,18 @@ def table_md(runs: list[dict], meta: dict) -> str:
              "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
              "Paper: Table \"Simulated Cartpole Results\".", "",
              "| algorithm | supervised steps (ours) | success (ours) | supervised steps (paper) | success (paper) "
-             "| env steps, mean (ours) | episodes, mean (ours) |",
-             "|---|---|---|---|---|---|---|"]
+             f"| env steps, mean (ours) | episodes, mean (ours) | of the supervised steps: in {MAX_EPISODE_STEPS}-step episodes (ours) |",
+             "|---|---|---|---|---|---|---|---|"]
     for a, v in s.items():
         paper = PAPER.get(a)
         lines.append(f"| {LABELS.get(a, a)} | {_fmt_ms(v['supervised_mean'], v['supervised_std'])} | {v['success']}/{v['n']} "
                      f"| {_fmt_ms(*paper[:2]) if paper else '-'} | {f'{paper[2]}/{paper[3]}' if paper else '-'} "
-                     f"| {_fmt(v['env_steps_mean'])} | {_fmt(v['episodes_mean'])} |")
-    lines += ["", "Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
+                     f"| {_fmt(v['env_steps_mean'])} | {_fmt(v['episodes_mean'])} "
+                     f"| {_fmt(v['supervised_in_full_episodes_mean'])} |")
+    lines += ["", f"The last column: supervised steps spent in episodes that lasted all {MAX_EPISODE_STEPS} steps but "
+              "were not a success (the supervisor took over on the way), mean over successful runs; the rest fell "
+              "in shorter episodes.", ""]
+    lines += ["Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
               "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
     for t in tests:
         lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "

@@ -17,7 +17,8 @@ def add_parser(sub) -> None:
     t.add_argument("--max-steps", type=int, default=150_000)
     t.add_argument("--out", default=None, help="checkpoint path (default: the packaged expert)")
     t.set_defaults(handler=_train)
-    c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps")
+    c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps, and how "
+                                      "many of 200 edge-of-D_good states it recovers")
     c.add_argument("task", choices=["cartpole"])
     c.add_argument("--trials", type=int, default=100)
     c.add_argument("--path", default=None)
@@ -40,7 +41,7 @@ def _train(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import balance_successes
+    from reil.supervisors.train_expert import balance_successes, recoveries
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
@@ -48,6 +49,10 @@ def _check(args) -> int:
         params, meta, _ = load_policy(args.path or expert_path())
     from reil.models.policy import actor_from_meta
 
-    ok = balance_successes(actor_from_meta(meta).apply, params, args.trials)
-    print(json.dumps({"trials": args.trials, "balanced_3000_steps": ok}))
+    act_fn = actor_from_meta(meta).apply
+    ok = balance_successes(act_fn, params, args.trials)
+    # the take-over states: how often the supervisor itself can still save the pole from there
+    edge = 200
+    print(json.dumps({"trials": args.trials, "balanced_3000_steps": ok,
+                      "edge_trials": edge, "edge_recovered": recoveries(act_fn, params, edge)}))
     return 0
