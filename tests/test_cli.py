@@ -88,3 +88,19 @@ def test_eval_reports_lengths_and_failures(tmp_path):
     out = json.loads(r.stdout)
     assert len(out["episode_lengths"]) == 3 and 0 <= out["failures"] <= 3
     assert_one_line_error(reil("eval", str(run), "--episodes", "0"), "episodes")
+
+
+def test_bench_throughput_prints_the_documented_figures():
+    # a schema check on a tiny run, not a timing test: the keys the README's speed table cites
+    import json
+
+    r = reil("bench", "throughput", "--updates", "100", "--loop-steps", "30", "--repeats", "2", "--no-reference")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    for k in ("learner_updates_per_s", "loop_env_steps_per_s", "learner_us_per_update"):
+        assert out[k] > 0
+    assert len(out["repeats"]) == 2 and out["reference"] == "skipped"
+    best = max(max(rep["unpinned"]["learner_updates_per_s"], rep["pinned_one_core"]["learner_updates_per_s"])
+               for rep in out["repeats"])
+    assert out["learner_updates_per_s"] == best
+    assert_one_line_error(reil("bench", "throughput", "--repeats", "0"), "--repeats")

@@ -4,7 +4,9 @@
 compiled call, as `reil train` runs it. `loop_env_steps_per_s`: the whole online loop
 (environment, expert supervisor, acting policy, storing, 50 updates per step), single seed.
 The reference is `shared/reference/torch_td3_reference.py`, run in a subprocess in the same
-invocation, so the ratio compares the two on the same machine at the same moment.
+invocation, so the ratio compares the two on the same machine at the same moment. The whole
+comparison runs `--repeats` times, interleaved, and each side counts its best repeat (and the
+reference its best thread setting); every repeat's figures are in `repeats`.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ def add_arguments(p) -> None:
     p.add_argument("--loop-steps", type=int, default=1000, help="online-loop environment steps to time")
     p.add_argument("--reference", default=None, help="path of torch_td3_reference.py (default: ../shared/reference/)")
     p.add_argument("--no-reference", action="store_true", help="skip the PyTorch reference")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="times the whole comparison is repeated, interleaved; each side counts its best (timeit's min)")
 
 
 def find_reference(explicit: str | None) -> Path | None:
@@ -153,32 +157,56 @@ def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
 
 
 def run(args) -> dict:
-    if args.updates < 1 or args.loop_steps < 1:
+    if args.updates < 1 or args.loop_steps < 1 or args.repeats < 1:
         from reil.cli.main import UserError
 
-        raise UserError("--updates and --loop-steps must be >= 1")
+        raise UserError("--updates, --loop-steps and --repeats must be >= 1")
     out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                               "jax": jax.__version__, "device": str(jax.devices()[0]),
                                               # other work on the machine slows both sides alike
                                               "load_average_1min": round(os.getloadavg()[0], 2)}}
     core = one_core()
-    unpinned = {**bench_learner(args.updates), **bench_loop(args.loop_steps)}
-    pinned = bench_pinned(args.updates, args.loop_steps, core)
+    ref = None if args.no_reference else find_reference(args.reference)
+    # Both sides are measured `repeats` times, interleaved, and each counts its best: a burst of
+    # other work on this shared machine then costs a repeat, not the comparison (one-shot runs
+    # on a quiet machine gave 8.9x-10.2x for the same code).
+    repeats = []
+    for _ in range(args.repeats):
+        rep = {"unpinned": {**bench_learner(args.updates), **bench_loop(args.loop_steps)},
+               "pinned_one_core": {**bench_pinned(args.updates, args.loop_steps, core), "core": core}}
+        if ref is not None:
+            rep["reference"] = best_reference(ref, min(args.updates, 3000), core)
+        repeats.append(rep)
+
+    def best(side: str, key: str) -> float:
+        return max(r[side].get(key, 0.0) for r in repeats)
+
     # the headline figures are the better of the two ways to run (the reference gets the same)
     for k in ("learner_updates_per_s", "loop_env_steps_per_s"):
-        out[k] = max(unpinned[k], pinned.get(k, 0.0))
+        out[k] = max(best("unpinned", k), best("pinned_one_core", k))
     out["learner_us_per_update"] = 1e6 / out["learner_updates_per_s"]
-    out["loop_updates_per_env_step"] = unpinned["loop_updates_per_env_step"]
+    out["loop_updates_per_env_step"] = repeats[0]["unpinned"]["loop_updates_per_env_step"]
     out["loop_realtime_factor"] = out["loop_env_steps_per_s"] * 0.02
-    out["unpinned"], out["pinned_one_core"] = unpinned, {**pinned, "core": core}
-    ref = None if args.no_reference else find_reference(args.reference)
+    out["unpinned"] = {k: best("unpinned", k) for k in ("learner_updates_per_s", "loop_env_steps_per_s")}
+    out["pinned_one_core"] = {k: best("pinned_one_core", k) for k in ("learner_updates_per_s", "loop_env_steps_per_s")}
+    out["pinned_one_core"]["core"] = core
+    out["repeats"] = repeats
     if ref is None:
         out["reference"] = "not available" if not args.no_reference else "skipped"
-    else:
-        r = best_reference(ref, min(args.updates, 3000), core)
-        out["reference"] = r
-        if "updates_per_s" in r:
-            out["reference_updates_per_s"] = r["updates_per_s"]
-            out["learner_speedup_vs_reference"] = out["learner_updates_per_s"] / r["updates_per_s"]
-            out["learner_speedup_vs_reference_unpinned"] = unpinned["learner_updates_per_s"] / r["updates_per_s"]
+        return out
+    refs = [r["reference"] for r in repeats if "updates_per_s" in r["reference"]]
+    if not refs:
+        out["reference"] = repeats[-1]["reference"]
+        return out
+    r = max(refs, key=lambda x: x["updates_per_s"])
+    out["reference"] = {k: v for k, v in r.items() if k != "runs"}
+    out["reference_updates_per_s"] = r["updates_per_s"]
+    out["learner_speedup_vs_reference"] = out["learner_updates_per_s"] / r["updates_per_s"]
+    out["learner_speedup_vs_reference_unpinned"] = out["unpinned"]["learner_updates_per_s"] / r["updates_per_s"]
+    # the issue's literal command: the reference at its default threads, not pinned
+    default = [x for rr in refs for x in rr["runs"] if x.get("threads_env") is None and x.get("pinned_core") is None
+               and "updates_per_s" in x]
+    if default:
+        out["reference_default_updates_per_s"] = max(x["updates_per_s"] for x in default)
+        out["learner_speedup_vs_reference_default"] = out["learner_updates_per_s"] / out["reference_default_updates_per_s"]
     return out
