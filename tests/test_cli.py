@@ -1,5 +1,6 @@
 """Bad input at the command line: one clear line on stderr, non-zero exit, no traceback,
 nothing overwritten."""
+import json
 import subprocess
 import sys
 
@@ -83,8 +84,6 @@ def test_eval_reports_lengths_and_failures(tmp_path):
                 "--no-progress").returncode == 0
     r = reil("eval", str(run), "--episodes", "3")
     assert r.returncode == 0, r.stderr
-    import json
-
     out = json.loads(r.stdout)
     assert len(out["episode_lengths"]) == 3 and 0 <= out["failures"] <= 3
     assert_one_line_error(reil("eval", str(run), "--episodes", "0"), "episodes")
@@ -92,8 +91,6 @@ def test_eval_reports_lengths_and_failures(tmp_path):
 
 def test_bench_throughput_prints_the_documented_figures():
     # a schema check on a tiny run, not a timing test: the keys the README's speed table cites
-    import json
-
     r = reil("bench", "throughput", "--updates", "100", "--loop-steps", "30", "--repeats", "2", "--no-reference")
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])

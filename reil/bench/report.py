@@ -71,7 +71,7 @@ def summary(runs: list[dict]) -> dict:
         em, _ = _mean_std([r["env_steps"] for r in ok])
         epm, _ = _mean_std([r["episodes"] for r in ok])
         full = [supervised_in_full_episodes(r) for r in ok]
-        fm, _ = _mean_std([f for f in full if f is not None]) if all(f is not None for f in full) else (None, None)
+        fm, _ = _mean_std(full) if None not in full else (None, None)
         out[a] = {"success": len(ok), "n": len(rs), "supervised_mean": _round(m), "supervised_std": _round(s),
                   "env_steps_mean": _round(em), "episodes_mean": _round(epm),
                   "env_steps_max": max((r["env_steps"] for r in ok), default=None),

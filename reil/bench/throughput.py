@@ -178,18 +178,16 @@ def run(args) -> dict:
             rep["reference"] = best_reference(ref, min(args.updates, 3000), core)
         repeats.append(rep)
 
-    def best(side: str, key: str) -> float:
-        return max(r[side].get(key, 0.0) for r in repeats)
+    def best(side: str) -> dict:
+        return {k: max(r[side].get(k, 0.0) for r in repeats) for k in ("learner_updates_per_s", "loop_env_steps_per_s")}
 
+    out["unpinned"], out["pinned_one_core"] = best("unpinned"), {**best("pinned_one_core"), "core": core}
     # the headline figures are the better of the two ways to run (the reference gets the same)
-    for k in ("learner_updates_per_s", "loop_env_steps_per_s"):
-        out[k] = max(best("unpinned", k), best("pinned_one_core", k))
+    for k in out["unpinned"]:
+        out[k] = max(out["unpinned"][k], out["pinned_one_core"][k])
     out["learner_us_per_update"] = 1e6 / out["learner_updates_per_s"]
     out["loop_updates_per_env_step"] = repeats[0]["unpinned"]["loop_updates_per_env_step"]
     out["loop_realtime_factor"] = out["loop_env_steps_per_s"] * 0.02
-    out["unpinned"] = {k: best("unpinned", k) for k in ("learner_updates_per_s", "loop_env_steps_per_s")}
-    out["pinned_one_core"] = {k: best("pinned_one_core", k) for k in ("learner_updates_per_s", "loop_env_steps_per_s")}
-    out["pinned_one_core"]["core"] = core
     out["repeats"] = repeats
     if ref is None:
         out["reference"] = "not available" if not args.no_reference else "skipped"

@@ -41,7 +41,7 @@ def _train(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import balance_successes, recoveries
+    from reil.supervisors.train_expert import EDGE_TRIALS, balance_successes, recoveries
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
@@ -52,7 +52,6 @@ def _check(args) -> int:
     act_fn = actor_from_meta(meta).apply
     ok = balance_successes(act_fn, params, args.trials)
     # the take-over states: how often the supervisor itself can still save the pole from there
-    edge = 200
     print(json.dumps({"trials": args.trials, "balanced_3000_steps": ok,
-                      "edge_trials": edge, "edge_recovered": recoveries(act_fn, params, edge)}))
+                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params)}))
     return 0

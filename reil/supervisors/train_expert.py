@@ -67,7 +67,10 @@ def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345) ->
     return int(jnp.sum(lengths >= MAX_EPISODE_STEPS))
 
 
-def recoveries(act_fn, params, n_trials: int = 200, seed: int = 54321, horizon: int = 500) -> int:
+EDGE_TRIALS = 200  # edge-of-D_good states the expert is checked on (training target: 150 of them)
+
+
+def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, horizon: int = 500) -> int:
     """Of `n_trials` states drawn on the edge of D_good (|x| 1.9-2.0 moving outwards, or the
     pole at 10-12 degrees), how many the policy keeps up for `horizon` steps."""
     rng = np.random.default_rng(seed)
@@ -104,7 +107,7 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
             next_eval = steps + eval_every
             ok = balance_successes(act_fn, online.state.actor)
             rec = recoveries(act_fn, online.state.actor)
-            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/200")
+            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/{EDGE_TRIALS}")
             score = ok + rec
             if score > best:
                 best = score
