@@ -18,6 +18,12 @@ per algorithm trains `--offline-epochs` passes over the pool and is evaluated fo
 `--eval-episodes` episodes with the supervisor watching. Both the online and offline rows go
 to the table.
 
+Nothing is lost when a long run stops: the two files are rewritten (atomically) after every
+episode, the run in progress marked `"complete": false` and named in the table. Runs made side by
+side in separate processes (one algorithm per core) are combined with
+`reil bench nav --merge DIR DIR ... --out DIR`, which checks that they share task, mode, sizes and
+episode count.
+
 The size knobs (`--latent`, `--tc-length`, ...) shrink the model for CPU; every value used is
 in `meta.settings`, and the table says when the run is not the paper's protocol.
 """
@@ -32,6 +38,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from reil.data.atomic import atomic_write
 
 DEFAULT_ALGOS = ("reil", "reil-only-bc", "hg-dagger")
 MOVING_AVERAGE = 10
@@ -77,6 +85,8 @@ def add_arguments(p) -> None:
     g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
     g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
                    help="what conditions an episode (reil.interaction.nav_online)")
+    p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
+                   help="run nothing: combine the results.json of these directories into --out")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -128,6 +138,8 @@ def run(args) -> dict:
     from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
     from reil.metrics.nav import summarize
 
+    if args.merge:
+        return _printed(merge(args.merge, Path(args.out), figures=not args.no_figures), str(args.out))
     tasks, algos = _tasks(args), _algos(args)
     if args.episodes < 1 or args.seeds < 1:
         raise UserError("--episodes and --seeds must be >= 1")
@@ -137,15 +149,37 @@ def run(args) -> dict:
         raise UserError(str(e)) from None
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    out = Path(args.out)
+    meta = {
+        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
+        "task": ",".join(tasks), "mode": args.mode, "algos": algos, "episodes": args.episodes, "seeds": seeds,
+        "offline_epochs": args.offline_epochs if args.mode == "offline" else None,
+        "eval_episodes": args.eval_episodes if args.mode == "offline" else None,
+        "settings": settings.to_dict(), "seq_len": settings.seq_len,
+        "configs": {a: make_learner(a, settings).config.to_dict() for a in algos},
+        "paper_protocol": _is_paper_protocol(args, settings),
+        "moving_average": MOVING_AVERAGE, "wall_s": 0.0, "complete": False,
+        "platform": {"python": platform.python_version(), "machine": platform.machine()},
+    }
     t0 = time.perf_counter()
     runs = []
+
+    def checkpoint(partial=None):
+        meta["wall_s"] = time.perf_counter() - t0
+        write_results(runs + ([partial] if partial else []), meta, out, figures=False)
+
     for seed in seeds:
         online = {}
         for algo in algos:
-            def progress(row, algo=algo, seed=seed):
+            rows, t_run = [], time.perf_counter()
+
+            def progress(row, algo=algo, seed=seed, rows=rows, t_run=t_run):
                 log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
                     f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
                     f"ok {row['success']} train {row['train_wall_s']:.1f}s")
+                rows.append(row)
+                checkpoint(_run_entry(algo, seed, "online", tasks, list(rows), time.perf_counter() - t_run,
+                                      complete=False))
             r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress)
             online[algo] = r
             runs.append(_run_entry(algo, seed, "online", tasks, r.episodes, r.wall_s))
@@ -160,29 +194,70 @@ def run(args) -> dict:
                     f"eval {summarize(rows)['episode_length']['mean']:.1f} steps/ep")
                 runs.append(_run_entry(algo, seed, "offline", tasks, rows, time.perf_counter() - t_eval,
                                        train_wall_s=train_s, pool_episodes=int(pool.size)))
-    wall = time.perf_counter() - t0
-    meta = {
-        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
-        "task": ",".join(tasks), "mode": args.mode, "algos": algos, "episodes": args.episodes, "seeds": seeds,
-        "offline_epochs": args.offline_epochs if args.mode == "offline" else None,
-        "eval_episodes": args.eval_episodes if args.mode == "offline" else None,
-        "settings": settings.to_dict(), "seq_len": settings.seq_len,
-        "configs": {a: make_learner(a, settings).config.to_dict() for a in algos},
-        "paper_protocol": _is_paper_protocol(args, settings),
-        "moving_average": MOVING_AVERAGE, "wall_s": wall,
-        "platform": {"python": platform.python_version(), "machine": platform.machine()},
-    }
-    result = write_results(runs, meta, Path(args.out), figures=not args.no_figures)
-    return {"out": str(args.out), "wall_s": round(wall, 1),
+                checkpoint()
+    meta["complete"] = True
+    meta["wall_s"] = time.perf_counter() - t0
+    return _printed(write_results(runs, meta, out, figures=not args.no_figures), str(out))
+
+
+def _printed(result: dict, out: str) -> dict:
+    """The compact JSON `reil bench nav` prints: where the files are, wall time, mean metrics."""
+    return {"out": out, "wall_s": round(result["meta"]["wall_s"], 1),
             "summary": {m: {a: {k: _r(v["mean"]) for k, v in s.items()} for a, s in d.items()}
                         for m, d in result["summary"].items()}}
 
 
-def _run_entry(algo, seed, mode, tasks, rows, wall_s, **extra) -> dict:
+# The meta fields runs must share to be merged into one table: same protocol, same model.
+MERGE_KEYS = ("task", "mode", "episodes", "offline_epochs", "eval_episodes", "settings", "paper_protocol")
+
+
+def merge(dirs, out: Path, figures: bool = True) -> dict:
+    """Combine the runs of several `results.json` (e.g. one algorithm per core) into one table in
+    `out`. Refuses sources whose protocol differs (`MERGE_KEYS`) or that hold the same
+    (mode, algorithm, seed) twice; incomplete runs stay marked as such."""
+    sources = []
+    for d in dirs:
+        path = Path(d) / RESULTS_FILE
+        if not path.exists():
+            raise FileNotFoundError(f"--merge: no {RESULTS_FILE} in {d}")
+        try:
+            sources.append(json.loads(path.read_text()))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--merge: {path} is not valid JSON ({e})") from None
+    first = sources[0]["meta"]
+    for d, src in zip(dirs[1:], sources[1:]):
+        diff = [k for k in MERGE_KEYS if src["meta"].get(k) != first.get(k)]
+        if diff:
+            raise ValueError(f"--merge: {d} differs from {dirs[0]} in {', '.join(diff)}; only runs of one "
+                             "protocol make one table")
+    runs, seen = [], set()
+    for d, src in zip(dirs, sources):
+        for r in src["runs"]:
+            key = (r["mode"], r["algo"], r["seed"])
+            if key in seen:
+                raise ValueError(f"--merge: {key[1]} seed {key[2]} ({key[0]}) appears twice (again in {d})")
+            seen.add(key)
+            runs.append(r)
+    meta = {k: v for k, v in first.items() if k not in ("command", "wall_s", "complete")}
+    meta.update({
+        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
+        "algos": list(dict.fromkeys(r["algo"] for r in runs)),
+        "seeds": sorted({r["seed"] for r in runs}),
+        "configs": {k: v for src in sources for k, v in src["meta"].get("configs", {}).items()},
+        "complete": all(src["meta"].get("complete", True) for src in sources),
+        # the sources ran side by side, so the table's time is the sum of their single-process times
+        "wall_s": sum(src["meta"]["wall_s"] for src in sources),
+        "merged_from": [{"dir": str(d), "command": src["meta"].get("command"), "wall_s": src["meta"]["wall_s"],
+                         "complete": src["meta"].get("complete", True)} for d, src in zip(dirs, sources)],
+    })
+    return write_results(runs, meta, out, figures=figures)
+
+
+def _run_entry(algo, seed, mode, tasks, rows, wall_s, complete=True, **extra) -> dict:
     from reil.metrics.nav import summarize
 
     return {"algo": algo, "seed": seed, "mode": mode, "task": ",".join(tasks), "episodes": rows,
-            "summary": summarize(rows), "wall_s": wall_s, **extra}
+            "summary": summarize(rows), "wall_s": wall_s, "complete": complete, **extra}
 
 
 # ---------------------------------------------------------------------- files
@@ -258,6 +333,12 @@ def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> 
                   f"TCBlock length {s['tc_length']} / filters {s['tc_filters']}, critic hidden {s['critic_hidden']}, "
                   f"batch {s['batch_size'] or 32}, epochs/episode {s['epochs_per_episode'] or 10}, "
                   f"demonstration: {s['demo']}.", ""]
+    unfinished = [r for r in runs if not r.get("complete", True)]
+    if unfinished:
+        lines += ["**Incomplete:** " + "; ".join(
+            f"{LABELS.get(r['algo'], r['algo'])} seed {r['seed']} ({r['mode']}) stopped after "
+            f"{len(r['episodes'])} of {meta['episodes'] if r['mode'] == 'online' else meta.get('eval_episodes')} "
+            "episodes" for r in unfinished) + ".", ""]
     lines += ["Mean (std). Ours: per-episode metrics averaged per run, then mean and std over runs "
               "(one run: std over its episodes). Error: action error on agent steps; supervised/ep and steps/ep: "
               "per episode; angular acc.: `1/T sum |omega_t - omega_{t-1}|`.", "",
@@ -284,7 +365,11 @@ def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> 
         tv = "-" if t["t"] is None else f"{t['t']:.3f}"
         pv = "-" if t["p"] is None else f"{t['p']:.3g}"
         lines.append(f"| {t['mode']} | {t['a']} | {t['b']} | {t['metric']} | {t['n_a']} | {t['n_b']} | {tv} | {pv} |")
-    lines += ["", f"Wall time {meta['wall_s']:.0f} s. Settings and configs: `{RESULTS_FILE}` (`meta`).", ""]
+    wall = f"Wall time {meta['wall_s']:.0f} s"
+    if meta.get("merged_from"):
+        wall += (f", the sum of {len(meta['merged_from'])} merged runs made side by side ("
+                 + ", ".join(f"{m['wall_s']:.0f} s" for m in meta["merged_from"]) + ")")
+    lines += ["", f"{wall}. Settings and configs: `{RESULTS_FILE}` (`meta`).", ""]
     return "\n".join(lines)
 
 
@@ -331,8 +416,10 @@ def write_results(runs: list[dict], meta: dict, out: Path, figures: bool = True)
     out.mkdir(parents=True, exist_ok=True)
     summary, tests = summaries(runs), t_tests(runs)
     result = _clean({"meta": meta, "summary": summary, "tests": tests, "runs": runs})
-    (out / RESULTS_FILE).write_text(json.dumps(result, indent=1))
-    (out / TABLE_FILE).write_text(table_md(runs, meta, summary, tests))
+    # atomic: rewritten after every episode of a multi-hour run, and a crash mid-write must not
+    # take the finished episodes with it
+    atomic_write(out / RESULTS_FILE, json.dumps(result, indent=1).encode())
+    atomic_write(out / TABLE_FILE, table_md(runs, meta, summary, tests).encode())
     if figures:
         name = {"oa": "Obstacle avoidance", "th": "Target hitting"}.get(meta["task"], meta["task"])
         figure(runs, out / FIGURE_FILE, f"{name} results")
