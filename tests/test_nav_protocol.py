@@ -155,9 +155,18 @@ def test_task_queue_moves_to_the_next_task_when_f_tf_or_f_s_fires():
     assert rows[0]["switched_by"] is None and rows[0]["steps"] == 4
 
 
-def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows(tmp_path):
+def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows(tmp_path, monkeypatch):
     from reil.bench import nav
 
+    # what a reader (or a crash) would find on disk after each rewrite: the real writer, observed
+    snapshots = []
+    real_write = nav.write_results
+
+    def observed(runs, meta, out, figures=True):
+        res = real_write(runs, meta, out, figures)
+        snapshots.append((json.loads((out / nav.RESULTS_FILE).read_text()), (out / nav.TABLE_FILE).read_text()))
+        return res
+    monkeypatch.setattr(nav, "write_results", observed)
     p = argparse.ArgumentParser()
     nav.add_arguments(p)
     args = p.parse_args(["--task", "oa", "--mode", "online", "--algos", "reil", "--episodes", "2",
@@ -177,6 +186,14 @@ def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows
     assert "| OA | online | ReIL | ours |" in table
     assert (tmp_path / nav.FIGURE_FILE).stat().st_size > 0
     assert out["summary"]["online"]["reil"]["episode_length"] is not None
+    # one checkpoint per episode, then the final write: the run in progress is on disk, flagged
+    assert len(snapshots) == 3
+    first, first_table = snapshots[0]
+    assert first["meta"]["complete"] is False and first["runs"][0]["complete"] is False
+    assert len(first["runs"][0]["episodes"]) == 1
+    assert "**Incomplete:** ReIL seed 0 (online) has 1 of 2 episodes" in first_table
+    assert first["runs"][0]["episodes"][0] == res["runs"][0]["episodes"][0]
+    assert res["meta"]["complete"] is True and res["runs"][0]["complete"] is True and "Incomplete" not in table
 
 
 def _rows(rng, n, length):
@@ -227,3 +244,40 @@ def test_reil_train_refuses_navigation_tasks_in_one_line_naming_reil_bench_nav(t
         assert r.returncode != 0 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
         assert "navigation task" in lines[0] and f"reil bench nav --task {task[4:]}" in lines[0]
     assert not fresh.exists(), "nothing may be written on a refused task"
+
+
+def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplicates(tmp_path):
+    from reil.bench import nav
+    from reil.metrics.nav import summarize
+
+    rng = np.random.default_rng(1)
+    meta = {"task": "th", "mode": "online", "episodes": 5, "seeds": [0], "paper_protocol": False,
+            "settings": TINY.to_dict(), "offline_epochs": None, "eval_episodes": None, "complete": True}
+    for algo, length, wall in (("reil", 18, 100.0), ("hg-dagger", 21, 40.0)):
+        rows = _rows(rng, 5, length)
+        run = {"algo": algo, "seed": 0, "mode": "online", "task": "th", "episodes": rows,
+               "summary": summarize(rows), "complete": True}
+        nav.write_results([run], {**meta, "algos": [algo], "configs": {algo: {"algo": algo}}, "wall_s": wall},
+                          tmp_path / algo, figures=False)
+    res = nav.merge([tmp_path / "reil", tmp_path / "hg-dagger"], tmp_path / "both", figures=False)
+    assert [r["algo"] for r in res["runs"]] == ["reil", "hg-dagger"]
+    assert res["meta"]["algos"] == ["reil", "hg-dagger"] and set(res["meta"]["configs"]) == {"reil", "hg-dagger"}
+    assert res["meta"]["wall_s"] == 140.0 and [m["wall_s"] for m in res["meta"]["merged_from"]] == [100.0, 40.0]
+    assert res["meta"]["complete"] is True
+    length = next(t for t in res["tests"] if t["metric"] == "episode_length")
+    assert (length["a"], length["b"], length["n_a"]) == ("reil", "hg-dagger", 5) and length["p"] < 0.05
+    table = (tmp_path / "both" / nav.TABLE_FILE).read_text()
+    assert "the sum of 2 merged runs made side by side (100 s, 40 s)" in table
+    assert "| TH | online | HG-DAgger | ours |" in table and "| TH | online | ReIL | paper |" in table
+
+    with pytest.raises(ValueError, match="appears twice"):
+        nav.merge([tmp_path / "reil", tmp_path / "both"], tmp_path / "x", figures=False)
+    other = json.loads((tmp_path / "reil" / nav.RESULTS_FILE).read_text())
+    other["meta"]["settings"]["latent"] = 99
+    other["runs"][0]["algo"] = "reil-only-bc"
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / nav.RESULTS_FILE).write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="differs .* in settings"):
+        nav.merge([tmp_path / "reil", tmp_path / "other"], tmp_path / "x", figures=False)
+    with pytest.raises(FileNotFoundError, match="no results.json"):
+        nav.merge([tmp_path / "reil", tmp_path / "missing"], tmp_path / "x", figures=False)

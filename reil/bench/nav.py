@@ -336,9 +336,9 @@ def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> 
     unfinished = [r for r in runs if not r.get("complete", True)]
     if unfinished:
         lines += ["**Incomplete:** " + "; ".join(
-            f"{LABELS.get(r['algo'], r['algo'])} seed {r['seed']} ({r['mode']}) stopped after "
-            f"{len(r['episodes'])} of {meta['episodes'] if r['mode'] == 'online' else meta.get('eval_episodes')} "
-            "episodes" for r in unfinished) + ".", ""]
+            f"{LABELS.get(r['algo'], r['algo'])} seed {r['seed']} ({r['mode']}) has {len(r['episodes'])} of "
+            f"{meta['episodes'] if r['mode'] == 'online' else meta.get('eval_episodes')} episodes "
+            "(still running, or stopped)" for r in unfinished) + ".", ""]
     lines += ["Mean (std). Ours: per-episode metrics averaged per run, then mean and std over runs "
               "(one run: std over its episodes). Error: action error on agent steps; supervised/ep and steps/ep: "
               "per episode; angular acc.: `1/T sum |omega_t - omega_{t-1}|`.", "",

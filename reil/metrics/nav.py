@@ -85,7 +85,8 @@ def summarize(episodes: Sequence[Mapping[str, float]]) -> dict[str, dict[str, fl
     """Per-run aggregate: {metric: {"mean", "std", "n"}} over the episodes' metric dicts."""
     out = {}
     for k in METRICS:
-        vals = [float(e[k]) for e in episodes if k in e]
+        # None: a NaN (e.g. no agent step to score) read back from results.json, where it is null
+        vals = [float("nan") if e[k] is None else float(e[k]) for e in episodes if k in e]
         mean, std = _mean_std(vals)
         out[k] = {"mean": mean, "std": std, "n": int(sum(not np.isnan(x) for x in vals))}
     return out
