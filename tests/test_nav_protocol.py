@@ -269,6 +269,12 @@ def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplica
     table = (tmp_path / "both" / nav.TABLE_FILE).read_text()
     assert "the sum of 2 merged runs made side by side (100 s, 40 s)" in table
     assert "| TH | online | HG-DAgger | ours |" in table and "| TH | online | ReIL | paper |" in table
+    p = argparse.ArgumentParser()  # the same through the CLI's arguments: runs nothing, prints the summary
+    nav.add_arguments(p)
+    printed = nav.run(p.parse_args(["--merge", str(tmp_path / "reil"), str(tmp_path / "hg-dagger"),
+                                    "--out", str(tmp_path / "cli"), "--no-figures"]))
+    assert printed["wall_s"] == 140.0 and set(printed["summary"]["online"]) == {"reil", "hg-dagger"}
+    assert json.loads((tmp_path / "cli" / nav.RESULTS_FILE).read_text())["runs"] == res["runs"]
 
     with pytest.raises(ValueError, match="appears twice"):
         nav.merge([tmp_path / "reil", tmp_path / "both"], tmp_path / "x", figures=False)

@@ -151,7 +151,7 @@ def run(args) -> dict:
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
     out = Path(args.out)
     meta = {
-        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
+        "command": _command(),
         "task": ",".join(tasks), "mode": args.mode, "algos": algos, "episodes": args.episodes, "seeds": seeds,
         "offline_epochs": args.offline_epochs if args.mode == "offline" else None,
         "eval_episodes": args.eval_episodes if args.mode == "offline" else None,
@@ -200,6 +200,11 @@ def run(args) -> dict:
     return _printed(write_results(runs, meta, out, figures=not args.no_figures), str(out))
 
 
+def _command() -> str | None:
+    """The command line that made the files, when it came from the CLI."""
+    return "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None
+
+
 def _printed(result: dict, out: str) -> dict:
     """The compact JSON `reil bench nav` prints: where the files are, wall time, mean metrics."""
     return {"out": out, "wall_s": round(result["meta"]["wall_s"], 1),
@@ -240,7 +245,7 @@ def merge(dirs, out: Path, figures: bool = True) -> dict:
             runs.append(r)
     meta = {k: v for k, v in first.items() if k not in ("command", "wall_s", "complete")}
     meta.update({
-        "command": "reil bench nav " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "nav"] else None,
+        "command": _command(),
         "algos": list(dict.fromkeys(r["algo"] for r in runs)),
         "seeds": sorted({r["seed"] for r in runs}),
         "configs": {k: v for src in sources for k, v in src["meta"].get("configs", {}).items()},
