@@ -13,8 +13,8 @@ from reil.envs import nav as nav_pkg  # noqa: E402
 from reil.envs.nav import control  # noqa: E402
 from reil.envs.nav.env import (MAX_EPISODE_STEPS, NavObstacleAvoidanceEnv,  # noqa: E402
                                NavTargetHittingEnv)
-from reil.supervisors.nav import (NavSupervisor, NavSupervisorConfig, expert_action, in_d_good,  # noqa: E402
-                                 waypoint_progress)
+from reil.supervisors.nav import (BOUNDS, NavSupervisor, NavSupervisorConfig, broken_bounds, expert_action, in_d_good,  # noqa: E402
+                                 takeovers, waypoint_progress)
 
 ENVS = {"oa": NavObstacleAvoidanceEnv, "th": NavTargetHittingEnv}
 # paper episode lengths (SPEC 4): OA about 35-46, TH about 17-23
@@ -317,3 +317,40 @@ def test_driving_away_from_the_waypoint_breaks_d_good():
     assert waypoint_progress(s, (-0.45, 0.0)) > 0 > waypoint_progress(s, (-0.35, 0.0))
     assert in_d_good(s) and in_d_good(s, progress=0.05) and not in_d_good(s, progress=-0.05)
     assert not in_d_good(s, strict=True, progress=0.05)  # moving, but not yet well enough to hand back
+
+
+def test_broken_bounds_names_what_breaks_d_good():
+    assert broken_bounds(_oa_state(yaw=VIA)) == []
+    assert broken_bounds(_oa_state(yaw=VIA + math.radians(90))) == ["heading"]
+    assert "collision_course" in broken_bounds(_oa_state(x=-0.2, yaw=0.0))
+    assert broken_bounds(_oa_state(yaw=VIA), progress=0.0) == ["progress"]
+    between = _oa_state(yaw=VIA + math.radians(45))  # inside the take-over bounds, not the hand-back ones
+    assert broken_bounds(between) == [] and broken_bounds(between, strict=True) == ["heading"]
+    assert set(BOUNDS) >= set(broken_bounds(_oa_state(x=-0.2, y=0.55, yaw=VIA + 2.0), progress=-0.1))
+
+
+class _Constant:
+    def __init__(self, action):
+        self.action = np.asarray(action, np.float32)
+
+    def reset(self):
+        pass
+
+    def act(self, obs):
+        return self.action
+
+
+@pytest.mark.parametrize("action,cause", [((0.0, 0.0), "progress"), ((0.1, 0.4), "heading")])  # still; circling
+def test_takeovers_of_a_recorded_episode_say_when_how_long_and_why(envs, action, cause):
+    from reil.interaction.loop import run_episode
+
+    ep = run_episode(envs["th"], _Constant(action), NavSupervisor(), seed=0, max_steps=75, keep_info=True)
+    flags = [s.f_demo for s in ep.steps]
+    events = takeovers([s.info for s in ep.steps], flags)
+    assert events and sum(e["steps"] for e in events) == ep.supervised_steps
+    for e in events:  # each event is a maximal run of supervised steps
+        assert all(flags[e["start"]:e["start"] + e["steps"]]) and (e["start"] == 0 or not flags[e["start"] - 1])
+        assert e["why"] and set(e["why"]) <= set(BOUNDS)
+    if cause == "progress":  # a still robot: taken over once the 3-step window is full, for no progress
+        assert events[0]["start"] == NavSupervisorConfig().progress_steps and events[0]["why"] == ["progress"]
+    assert any(cause in e["why"] for e in events)

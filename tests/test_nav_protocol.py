@@ -181,6 +181,9 @@ def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows
     assert set(METRICS) <= set(res["summary"]["online"]["reil"])
     assert [len(r["episodes"]) for r in res["runs"]] == [2]
     assert all(set(METRICS) <= set(e) for r in res["runs"] for e in r["episodes"])
+    # where and why the supervisor took over is kept per episode, one event per run of supervised steps
+    eps = res["runs"][0]["episodes"]
+    assert all(sum(t["steps"] for t in e["takeovers"]) == e["supervised_steps"] for e in eps)
     table = (tmp_path / nav.TABLE_FILE).read_text()
     assert "Reduced protocol" in table and "| OA | online | ReIL | paper | 0.290 (0.061)" in table
     assert "| OA | online | ReIL | ours |" in table

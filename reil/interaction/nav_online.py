@@ -51,6 +51,7 @@ from reil.algorithms.sequence import (
 from reil.interaction.loop import Episode, Step, ZeroAgent, run_episode
 from reil.metrics.nav import episode_metrics
 from reil.supervisors.base import AlwaysInControl
+from reil.supervisors.nav import takeovers
 
 NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
 OBS_SHAPE = (30, 40, 3)
@@ -182,6 +183,12 @@ def nav_metrics(ep: Episode) -> dict:
     return episode_metrics(acts, ep.f_demo, agent, labels)
 
 
+def episode_takeovers(ep: Episode) -> list[dict]:
+    """Where and why the supervisor took over (`reil.supervisors.nav.takeovers`): the rows keep
+    it so that a table's supervised steps can be traced to the `D_good` bound behind them."""
+    return takeovers([st.info for st in ep.steps], [st.f_demo for st in ep.steps])
+
+
 def _outcome(ep: Episode) -> dict:
     info = ep.steps[-1].info
     return {"success": bool(info.get("success", False)), "failure": info.get("failure") or None}
@@ -290,6 +297,7 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
             state, memory, _ = store_and_train(learner, state, memory, rec, demo, k, settings.seq_len, train=train)
             demos[task] = next_demo(settings, demo, rec, out["success"])
             row = {"episode": i, "task": task, **nav_metrics(ep), **out,
+                   "takeovers": episode_takeovers(ep),
                    "demo_len": 0 if demo is None else len(demo["action"]), "p_tf_max": float(max(agent.p_tf)),
                    "memory_size": int(memory.size), "episode_wall_s": ep.wall_time_s,
                    "train_wall_s": time.perf_counter() - t0}
@@ -355,7 +363,7 @@ def evaluate(learner: SequenceLearner, state, tasks: Sequence[str], n_episodes: 
             out = _outcome(ep)
             if settings.demo == "last-success" and out["success"]:
                 demos[task] = as_demo(episode_record(ep))
-            rows.append({"episode": i, "task": task, **nav_metrics(ep), **out,
+            rows.append({"episode": i, "task": task, **nav_metrics(ep), **out, "takeovers": episode_takeovers(ep),
                          "p_tf_max": float(max(agent.p_tf)), "episode_wall_s": ep.wall_time_s})
     finally:
         for e in envs.values():

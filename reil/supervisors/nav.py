@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -164,23 +164,63 @@ def waypoint_progress(info: dict[str, Any], past_xy: tuple[float, float],
     return math.hypot(wx - past_xy[0], wy - past_xy[1]) - math.hypot(wx - info["x"], wy - info["y"])
 
 
-def in_d_good(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False,
-              progress: float | None = None) -> bool:
-    """`D_good` with the take-over bounds (`strict=False`) or the tighter hand-back bounds.
-    `progress`: `waypoint_progress` over the last `progress_steps` steps, None where unknown
-    (the rule is then not applied)."""
+def broken_bounds(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False,
+                  progress: float | None = None) -> list[str]:
+    """The `D_good` bounds the state breaks: a subset of `BOUNDS`, empty inside `D_good`.
+    `strict=False`: the take-over bounds, `True`: the tighter hand-back bounds. `progress`:
+    `waypoint_progress` over the last `progress_steps` steps, None where unknown (the rule is
+    then not applied)."""
     c = config or NavSupervisorConfig()
     wall, heading = (c.hand_wall, c.hand_heading) if strict else (c.take_wall, c.take_heading)
-    if wall_clearance(info) < wall or heading_error(info, c) > heading:
-        return False
+    broken = []
+    if wall_clearance(info) < wall:
+        broken.append("wall")
+    if heading_error(info, c) > heading:
+        broken.append("heading")
     if progress is not None and progress < (c.hand_progress if strict else c.take_progress):
-        return False
+        broken.append("progress")
     if info["task"] == "oa":
         obstacle = c.hand_obstacle if strict else c.take_obstacle
         lookahead, margin = (c.hand_lookahead, c.hand_course_margin) if strict else (c.take_lookahead, 0.0)
-        if obstacle_clearance(info) < obstacle or on_collision_course(info, lookahead, margin):
-            return False
-    return True
+        if obstacle_clearance(info) < obstacle:
+            broken.append("obstacle")
+        if on_collision_course(info, lookahead, margin):
+            broken.append("collision_course")
+    return broken
+
+
+BOUNDS = ("wall", "heading", "progress", "obstacle", "collision_course")
+
+
+def in_d_good(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False,
+              progress: float | None = None) -> bool:
+    """`D_good` with the take-over bounds (`strict=False`) or the tighter hand-back bounds."""
+    return not broken_bounds(info, config, strict, progress)
+
+
+def takeovers(infos: Sequence[dict[str, Any]], f_demo: Sequence[int], config: NavSupervisorConfig | None = None) -> list[dict[str, Any]]:
+    """Each take-over of a recorded episode: `start` (the first supervised step), `steps` (how
+    long the supervisor drove) and `why` (the take-over bounds the triggering state broke,
+    `broken_bounds`). `infos[j]` is the info after step j, on which the supervisor decided
+    `f_demo[j + 1]` (`reil.interaction.loop`); the progress rule looks `progress_steps` back by
+    `info["t"]`, as `NavSupervisor` does. `why` is None for a take-over from the reset state
+    (its info is not recorded)."""
+    c = config or NavSupervisorConfig()
+    poses = {int(i["t"]): (float(i["x"]), float(i["y"])) for i in infos}
+    out = []
+    for j in range(len(f_demo)):
+        if not f_demo[j] or (j > 0 and f_demo[j - 1]):
+            continue
+        n = next((k for k in range(j, len(f_demo)) if not f_demo[k]), len(f_demo)) - j
+        why = None
+        if j > 0:
+            info = infos[j - 1]
+            past = poses.get(int(info["t"]) - c.progress_steps)
+            why = broken_bounds(info, c, progress=None if past is None else waypoint_progress(info, past, c))
+            if not why:  # something broke (it took over): only the unmeasurable rule is left
+                why = ["progress"]
+        out.append({"start": j, "steps": n, "why": why})
+    return out
 
 
 def task_achieved(info: dict[str, Any], config: NavSupervisorConfig | None = None) -> bool:
