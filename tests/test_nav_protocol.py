@@ -223,7 +223,7 @@ def test_results_files_carry_offline_rows_and_welch_tests_between_algorithm_pair
     assert len(tests) == 2 * len(nav.METRIC_COLUMNS)
     assert {"mode", "a", "b", "metric", "n_a", "n_b", "t", "p"} == set(tests[0])
     length = next(t for t in tests if t["mode"] == "online" and t["metric"] == "episode_length")
-    assert length["p"] < 0.05 and length["n_a"] == 5
+    assert 0 < length["p"] < 0.05 and length["n_a"] == 5
     assert next(t for t in tests if t["metric"] == "action_error")["n_a"] == 4
     table = (tmp_path / nav.TABLE_FILE).read_text()
     assert "| TH | offline | HG-DAgger | paper | 0.277 (0.039) | 0.00 | 17.73 (0.64) | 0.128 (0.027) | - |" in table

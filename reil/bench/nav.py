@@ -314,7 +314,8 @@ def t_tests(runs: list[dict]) -> list[dict]:
                 if na >= 2 and nb >= 2:
                     with np.errstate(all="ignore"):
                         res = welch_t_test(xa, xb)
-                    t, p = _r(res["t"]), _r(res["p"])
+                    # p unrounded: the table prints 3 significant digits (4e-09), not a rounded 0
+                    t, p = _r(res["t"]), _r(res["p"], 12)
                 out.append({"mode": mode, "a": a, "b": b, "metric": m, "n_a": na, "n_b": nb, "t": t, "p": p})
     return out
 
