@@ -290,3 +290,19 @@ def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplica
         nav.merge([tmp_path / "reil", tmp_path / "other"], tmp_path / "x", figures=False)
     with pytest.raises(FileNotFoundError, match="no results.json"):
         nav.merge([tmp_path / "reil", tmp_path / "missing"], tmp_path / "x", figures=False)
+
+
+def test_table_shows_each_online_run_in_blocks_of_ten_with_the_take_over_causes():
+    from reil.bench import nav
+
+    rows = _rows(np.random.default_rng(2), 12, 20)
+    for i, e in enumerate(rows):
+        e["supervised_steps"] = 7.0 if i % 2 else 0.0
+        e["takeovers"] = [{"start": 16, "steps": 7, "why": ["heading"]}] if i % 2 else []
+    rows[0]["supervised_steps"], rows[0]["takeovers"] = 2.0, [{"start": 3, "steps": 2, "why": ["progress"]}]
+    lines = nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows}])
+    body = [ln for ln in lines if ln.startswith("| ReIL")]
+    assert len(body) == 2  # episodes 0-9 and 10-11
+    assert body[0].startswith("| ReIL seed 0 | 0-9 |") and body[0].endswith("| 3.7 | 10/10 | heading 35, progress 2 |")
+    assert body[1].startswith("| ReIL seed 0 | 10-11 |") and body[1].endswith("| 3.5 | 2/2 | heading 7 |")
+    assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows[:10]}]) == []

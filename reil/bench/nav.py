@@ -371,12 +371,40 @@ def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> 
         tv = "-" if t["t"] is None else f"{t['t']:.3f}"
         pv = "-" if t["p"] is None else f"{t['p']:.3g}"
         lines.append(f"| {t['mode']} | {t['a']} | {t['b']} | {t['metric']} | {t['n_a']} | {t['n_b']} | {tv} | {pv} |")
+    lines += _blocks_md(runs)
     wall = f"Wall time {meta['wall_s']:.0f} s"
     if meta.get("merged_from"):
         wall += (f", the sum of {len(meta['merged_from'])} merged runs made side by side ("
                  + ", ".join(f"{m['wall_s']:.0f} s" for m in meta["merged_from"]) + ")")
     lines += ["", f"{wall}. Settings and configs: `{RESULTS_FILE}` (`meta`).", ""]
     return "\n".join(lines)
+
+
+def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
+    """How each online run changes over its episodes: steps/ep, supervised/ep (and the take-over
+    causes behind them, where recorded) and successes per block of `n` episodes."""
+    online = [r for r in runs if r["mode"] == "online" and len(r["episodes"]) > n]
+    if not online:
+        return []
+    out = ["", f"## Over the run: blocks of {n} episodes", "",
+           "steps/ep, supervised/ep, successes; `why`: supervised steps per take-over cause "
+           "(`takeovers` in the rows; only runs that record them).", "",
+           "| run | episodes | steps/ep | supervised/ep | success | why |", "|---|---|---|---|---|---|"]
+    for r in online:
+        eps = r["episodes"]
+        for lo in range(0, len(eps), n):
+            b = eps[lo:lo + n]
+            why: dict = {}
+            for e in b:
+                for t in e.get("takeovers") or ():
+                    k = "+".join(t["why"] or ["reset"])
+                    why[k] = why.get(k, 0) + t["steps"]
+            cause = ", ".join(f"{k} {v}" for k, v in sorted(why.items(), key=lambda kv: -kv[1])) or "-"
+            out.append(f"| {LABELS.get(r['algo'], r['algo'])} seed {r['seed']} | {lo}-{lo + len(b) - 1} | "
+                       f"{np.mean([e['episode_length'] for e in b]):.1f} | "
+                       f"{np.mean([e['supervised_steps'] for e in b]):.1f} | "
+                       f"{sum(bool(e['success']) for e in b)}/{len(b)} | {cause} |")
+    return out
 
 
 def moving_average(x, n: int = MOVING_AVERAGE) -> np.ndarray:
