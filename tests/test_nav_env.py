@@ -354,3 +354,14 @@ def test_takeovers_of_a_recorded_episode_say_when_how_long_and_why(envs, action,
     if cause == "progress":  # a still robot: taken over once the 3-step window is full, for no progress
         assert events[0]["start"] == NavSupervisorConfig().progress_steps and events[0]["why"] == ["progress"]
     assert any(cause in e["why"] for e in events)
+
+
+def test_a_straight_driver_passes_the_target_and_is_turned_back_once_for_heading(envs):
+    """The pattern of ReIL's later TH episodes (docs/results/nav/README.md): full speed straight
+    ahead, one heading take-over of 7 steps once the target is passed."""
+    from reil.interaction.loop import run_episode
+
+    ep = run_episode(envs["th"], _Constant((0.1, 0.0)), NavSupervisor(), seed=0, max_steps=75, keep_info=True)
+    assert takeovers([s.info for s in ep.steps], [s.f_demo for s in ep.steps]) == [
+        {"start": 16, "steps": 7, "why": ["heading"]}]
+    assert len(ep.steps) == 26 and ep.steps[-1].info["success"]
