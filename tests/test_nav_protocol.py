@@ -224,6 +224,10 @@ def test_results_files_carry_offline_rows_and_welch_tests_between_algorithm_pair
     assert {"mode", "a", "b", "metric", "n_a", "n_b", "t", "p"} == set(tests[0])
     length = next(t for t in tests if t["mode"] == "online" and t["metric"] == "episode_length")
     assert 0 < length["p"] < 0.05 and length["n_a"] == 5
+    # a tiny p keeps its magnitude (significant digits, not decimals)
+    far = [{**r, "episodes": _rows(rng, 30, 18 if r["algo"] == "reil" else 40)} for r in runs[:2]]
+    tiny = next(t for t in nav.t_tests(far) if t["metric"] == "episode_length")["p"]
+    assert 0 < tiny < 1e-12
     assert next(t for t in tests if t["metric"] == "action_error")["n_a"] == 4
     table = (tmp_path / nav.TABLE_FILE).read_text()
     assert "| TH | offline | HG-DAgger | paper | 0.277 (0.039) | 0.00 | 17.73 (0.64) | 0.128 (0.027) | - |" in table
@@ -306,3 +310,6 @@ def test_table_shows_each_online_run_in_blocks_of_ten_with_the_take_over_causes(
     assert body[0].startswith("| ReIL seed 0 | 0-9 |") and body[0].endswith("| 3.7 | 10/10 | heading 35, progress 2 |")
     assert body[1].startswith("| ReIL seed 0 | 10-11 |") and body[1].endswith("| 3.5 | 2/2 | heading 7 |")
     assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows[:10]}]) == []
+    del rows[10]["takeovers"]  # a row from before take-overs were recorded
+    assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows}])[-1].endswith(
+        "| heading 7, not recorded |")

@@ -314,8 +314,8 @@ def t_tests(runs: list[dict]) -> list[dict]:
                 if na >= 2 and nb >= 2:
                     with np.errstate(all="ignore"):
                         res = welch_t_test(xa, xb)
-                    # p unrounded: the table prints 3 significant digits (4e-09), not a rounded 0
-                    t, p = _r(res["t"]), _r(res["p"], 12)
+                    # p to 4 significant digits, not 4 decimals: a small p prints as 1.93e-15, not 0
+                    t, p = _r(res["t"]), (float(f"{res['p']:.4g}") if math.isfinite(res["p"]) else None)
                 out.append({"mode": mode, "a": a, "b": b, "metric": m, "n_a": na, "n_b": nb, "t": t, "p": p})
     return out
 
@@ -395,11 +395,13 @@ def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
         for lo in range(0, len(eps), n):
             b = eps[lo:lo + n]
             why: dict = {}
+            if any("takeovers" not in e for e in b):
+                why["not recorded"] = 0
             for e in b:
                 for t in e.get("takeovers") or ():
                     k = "+".join(t["why"] or ["reset"])
                     why[k] = why.get(k, 0) + t["steps"]
-            cause = ", ".join(f"{k} {v}" for k, v in sorted(why.items(), key=lambda kv: -kv[1])) or "-"
+            cause = ", ".join(f"{k} {v}" if v else k for k, v in sorted(why.items(), key=lambda kv: -kv[1])) or "-"
             out.append(f"| {LABELS.get(r['algo'], r['algo'])} seed {r['seed']} | {lo}-{lo + len(b) - 1} | "
                        f"{np.mean([e['episode_length'] for e in b]):.1f} | "
                        f"{np.mean([e['supervised_steps'] for e in b]):.1f} | "
