@@ -307,6 +307,7 @@ def test_table_shows_each_online_run_in_blocks_of_ten_with_the_take_over_causes(
     lines = nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows}])
     body = [ln for ln in lines if ln.startswith("| ReIL")]
     assert len(body) == 2  # episodes 0-9 and 10-11
+    assert "| run | episodes | steps/ep | angular acc. | supervised/ep | success | why |" in lines
     assert body[0].startswith("| ReIL seed 0 | 0-9 |") and body[0].endswith("| 3.7 | 10/10 | heading 35, progress 2 |")
     assert body[1].startswith("| ReIL seed 0 | 10-11 |") and body[1].endswith("| 3.5 | 2/2 | heading 7 |")
     assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows[:10]}]) == []

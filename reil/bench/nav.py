@@ -381,15 +381,17 @@ def table_md(runs: list[dict], meta: dict, summary: dict, tests: list[dict]) -> 
 
 
 def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
-    """How each online run changes over its episodes: steps/ep, supervised/ep (and the take-over
-    causes behind them, where recorded) and successes per block of `n` episodes."""
+    """How each online run changes over its episodes: steps/ep, angular acceleration,
+    supervised/ep (and the take-over causes behind them, where recorded) and successes per
+    block of `n` episodes."""
     online = [r for r in runs if r["mode"] == "online" and len(r["episodes"]) > n]
     if not online:
         return []
     out = ["", f"## Over the run: blocks of {n} episodes", "",
-           "steps/ep, supervised/ep, successes; `why`: supervised steps per take-over cause "
+           "steps/ep, angular acc., supervised/ep, successes; `why`: supervised steps per take-over cause "
            "(`takeovers` in the rows; only runs that record them).", "",
-           "| run | episodes | steps/ep | supervised/ep | success | why |", "|---|---|---|---|---|---|"]
+           "| run | episodes | steps/ep | angular acc. | supervised/ep | success | why |",
+           "|---|---|---|---|---|---|---|"]
     for r in online:
         eps = r["episodes"]
         for lo in range(0, len(eps), n):
@@ -404,6 +406,7 @@ def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
             cause = ", ".join(f"{k} {v}" if v else k for k, v in sorted(why.items(), key=lambda kv: -kv[1])) or "-"
             out.append(f"| {LABELS.get(r['algo'], r['algo'])} seed {r['seed']} | {lo}-{lo + len(b) - 1} | "
                        f"{np.mean([e['episode_length'] for e in b]):.1f} | "
+                       f"{np.mean([e['angular_acceleration'] for e in b]):.3f} | "
                        f"{np.mean([e['supervised_steps'] for e in b]):.1f} | "
                        f"{sum(bool(e['success']) for e in b)}/{len(b)} | {cause} |")
     return out
