@@ -397,13 +397,14 @@ def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
         for lo in range(0, len(eps), n):
             b = eps[lo:lo + n]
             why: dict = {}
-            if any("takeovers" not in e for e in b):
-                why["not recorded"] = 0
             for e in b:
                 for t in e.get("takeovers") or ():
                     k = "+".join(t["why"] or ["reset"])
                     why[k] = why.get(k, 0) + t["steps"]
-            cause = ", ".join(f"{k} {v}" if v else k for k, v in sorted(why.items(), key=lambda kv: -kv[1])) or "-"
+            causes = [f"{k} {v}" for k, v in sorted(why.items(), key=lambda kv: -kv[1])]
+            if any("takeovers" not in e for e in b):
+                causes.append("not recorded")
+            cause = ", ".join(causes) or "-"
             out.append(f"| {LABELS.get(r['algo'], r['algo'])} seed {r['seed']} | {lo}-{lo + len(b) - 1} | "
                        f"{np.mean([e['episode_length'] for e in b]):.1f} | "
                        f"{np.mean([e['angular_acceleration'] for e in b]):.3f} | "

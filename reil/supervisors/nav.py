@@ -164,6 +164,15 @@ def waypoint_progress(info: dict[str, Any], past_xy: tuple[float, float],
     return math.hypot(wx - past_xy[0], wy - past_xy[1]) - math.hypot(wx - info["x"], wy - info["y"])
 
 
+def window_progress(info: dict[str, Any], poses: dict[int, tuple[float, float]],
+                    config: NavSupervisorConfig | None = None) -> float | None:
+    """The progress rule's measure: `waypoint_progress` since the pose `progress_steps` steps
+    before `info["t"]` (`poses`: step index -> (x, y)), None when that pose is not known."""
+    c = config or NavSupervisorConfig()
+    past = poses.get(int(info["t"]) - c.progress_steps)
+    return None if past is None else waypoint_progress(info, past, c)
+
+
 def broken_bounds(info: dict[str, Any], config: NavSupervisorConfig | None = None, strict: bool = False,
                   progress: float | None = None) -> list[str]:
     """The `D_good` bounds the state breaks: a subset of `BOUNDS`, empty inside `D_good`.
@@ -215,8 +224,7 @@ def takeovers(infos: Sequence[dict[str, Any]], f_demo: Sequence[int], config: Na
         why = None
         if j > 0:
             info = infos[j - 1]
-            past = poses.get(int(info["t"]) - c.progress_steps)
-            why = broken_bounds(info, c, progress=None if past is None else waypoint_progress(info, past, c))
+            why = broken_bounds(info, c, progress=window_progress(info, poses, c))
             if not why:  # something broke (it took over): only the unmeasurable rule is left
                 why = ["progress"]
         out.append({"start": j, "steps": n, "why": why})
@@ -259,8 +267,7 @@ class NavSupervisor(Supervisor):
             self._poses = {}
         self._poses[t] = (float(info["x"]), float(info["y"]))
         self._poses = {s: p for s, p in self._poses.items() if s >= t - k}
-        past = self._poses.get(t - k)
-        return None if past is None else waypoint_progress(info, past, self.config)
+        return window_progress(info, self._poses, self.config)
 
     def wants_control(self, obs: Any, info: dict | None = None) -> bool:
         info = self._need(info)
