@@ -69,7 +69,7 @@ class ScriptedSupervisor(Supervisor):
 @pytest.fixture(scope="module")
 def online_run():
     rows = []
-    run = run_online("reil", ["oa"], 2, seed=0, settings=TINY, progress=rows.append)
+    run = run_online("reil", ["oa"], 2, seed=0, settings=TINY, progress=lambda r: rows.append(r.episodes[-1]))
     return run, rows
 
 
@@ -123,6 +123,45 @@ def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_
                                                         init_fn(learner)(jax.random.PRNGKey(10_000)).actor))
     rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
     assert len(rows) == 1 and set(METRICS) <= set(rows[0])
+
+
+class _Stop(Exception):
+    pass
+
+
+def _without_times(rows):
+    return [{k: v for k, v in r.items() if not k.endswith("wall_s")} for r in rows]
+
+
+def _same_tree(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(x, y) for x, y in zip(la, lb))
+
+
+def test_an_online_run_stopped_after_an_episode_continues_from_its_run_directory_exactly(tmp_path):
+    # "expert" demonstrations: the checkpoint must carry a real demonstration through
+    settings = NavSettings(**{**TINY.to_dict(), "demo": "expert"})
+    whole = run_online("reil", ["oa"], 3, seed=0, settings=settings)
+
+    def stop_after_two(run):
+        if len(run.episodes) == 2:
+            raise _Stop  # as a crash or Ctrl-C would, between two episodes
+    with pytest.raises(_Stop):
+        run_online("reil", ["oa"], 3, seed=0, settings=settings, run_dir=tmp_path / "r", progress=stop_after_two)
+    assert len((tmp_path / "r" / "metrics.jsonl").read_text().splitlines()) == 2
+    seen = []
+    resumed = run_online("reil", ["oa"], 3, seed=0, settings=settings, run_dir=tmp_path / "r",
+                         progress=lambda r: seen.append(r.episodes[-1]["episode"]))
+    assert seen == [2]  # only the missing episode was acted
+    assert _without_times(resumed.episodes) == _without_times(whole.episodes)
+    assert _same_tree(resumed.state, whole.state) and _same_tree(resumed.memory, whole.memory)
+    assert _same_tree(resumed.demos, whole.demos) and len(resumed.demos["oa"]["action"]) == TINY.max_steps
+    # a finished run comes back at once, memory included (offline mode reuses it this way)
+    again = run_online("reil", ["oa"], 3, seed=0, settings=settings, run_dir=tmp_path / "r", progress=seen.append)
+    assert len(seen) == 1 and _same_tree(again.memory, whole.memory)
+    assert again.wall_s == pytest.approx(resumed.wall_s, abs=0.5)
+    with pytest.raises(ValueError, match="differs in seed"):
+        run_online("reil", ["oa"], 3, seed=1, settings=settings, run_dir=tmp_path / "r")
 
 
 class ScriptedTfAgent:
@@ -197,6 +236,48 @@ def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows
     assert "**Incomplete:** ReIL seed 0 (online) has 1 of 2 episodes" in first_table
     assert first["runs"][0]["episodes"][0] == res["runs"][0]["episodes"][0]
     assert res["meta"]["complete"] is True and res["runs"][0]["complete"] is True and "Incomplete" not in table
+
+
+def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_without_acting_again(tmp_path):
+    from reil.bench import nav
+    from reil.cli.main import UserError
+
+    def args(*extra):
+        p = argparse.ArgumentParser()
+        nav.add_arguments(p)
+        return p.parse_args(["--task", "oa", "--algos", "reil", "--episodes", "2", "--latent", "8",
+                             "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
+                             "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
+                             "--no-progress", "--no-figures", *extra])
+    online = tmp_path / "online"
+    nav.run(args("--out", str(online)))
+    first = json.loads((online / nav.RESULTS_FILE).read_text())
+    kept = online / nav.RUNS_DIR / "reil-s0"
+    assert len((kept / "metrics.jsonl").read_text().splitlines()) == 2 and (kept / "checkpoint.msgpack").exists()
+    with pytest.raises(UserError, match="--resume"):
+        nav.run(args("--out", str(online)))  # would silently mix an earlier run into a new table
+    nav.run(args("--out", str(online), "--resume"))  # finished: nothing is acted again
+    again = json.loads((online / nav.RESULTS_FILE).read_text())
+    assert again["runs"][0]["episodes"] == first["runs"][0]["episodes"]
+    assert again["meta"]["wall_s"] >= first["meta"]["wall_s"]
+    assert len((kept / "metrics.jsonl").read_text().splitlines()) == 2
+
+    offline = tmp_path / "offline"
+    nav.run(args("--mode", "offline", "--offline-epochs", "1", "--eval-episodes", "1", "--out", str(offline),
+                 "--online-from", str(online)))
+    res = json.loads((offline / nav.RESULTS_FILE).read_text())
+    by_mode = {r["mode"]: r for r in res["runs"]}
+    assert by_mode["online"]["episodes"] == first["runs"][0]["episodes"]
+    assert by_mode["offline"]["pool_episodes"] == 2 and len(by_mode["offline"]["episodes"]) == 1
+    assert not (offline / nav.RUNS_DIR).exists()
+    with pytest.raises(UserError, match="no online run hg-dagger-s0"):
+        nav.run(args("--mode", "offline", "--algos", "reil,hg-dagger", "--out", str(tmp_path / "x"),
+                     "--online-from", str(online)))
+    with pytest.raises(UserError, match="not finished"):
+        nav.run(args("--mode", "offline", "--episodes", "3", "--out", str(tmp_path / "x"),
+                     "--online-from", str(online)))
+    with pytest.raises(UserError, match="needs --mode offline"):
+        nav.run(args("--out", str(tmp_path / "x"), "--online-from", str(online)))
 
 
 def _rows(rng, n, length):

@@ -19,7 +19,12 @@ per algorithm trains `--offline-epochs` passes over the pool and is evaluated fo
 to the table.
 
 Nothing is lost when a long run stops: the two files are rewritten (atomically) after every
-episode, the run in progress marked `"complete": false` and named in the table. Runs made side by
+episode, the run in progress marked `"complete": false` and named in the table, and every online
+run keeps a run directory `--out/runs/ALGO-sSEED` (checkpoint after every episode, metrics,
+TensorBoard; `reil.interaction.nav_online`). The same command with `--resume` continues each run
+from its last finished episode, exactly as if it had not stopped. Offline mode with
+`--online-from DIR ...` trains on the finished online runs kept in those directories instead of
+running them again. Runs made side by
 side in separate processes (one algorithm per core) are combined with
 `reil bench nav --merge DIR DIR ... --out DIR`, which checks that they share task, mode, sizes and
 episode count.
@@ -85,6 +90,11 @@ def add_arguments(p) -> None:
     g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
     g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
                    help="what conditions an episode (reil.interaction.nav_online)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the online runs kept in --out/runs from their last finished episode")
+    p.add_argument("--online-from", nargs="+", metavar="DIR", default=None,
+                   help="offline: take the online runs from these earlier --out directories (DIR/runs/ALGO-sSEED, "
+                        "finished) instead of running them")
     p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
                    help="run nothing: combine the results.json of these directories into --out")
     p.add_argument("--no-figures", action="store_true")
@@ -135,6 +145,7 @@ def _algos(args) -> list[str]:
 
 def run(args) -> dict:
     from reil.cli.main import UserError
+    from reil.data.rundir import RunDirError
     from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
     from reil.metrics.nav import summarize
 
@@ -147,6 +158,8 @@ def run(args) -> dict:
         settings = _settings(args)
     except ValueError as e:
         raise UserError(str(e)) from None
+    if args.online_from and args.mode != "offline":
+        raise UserError("--online-from reuses online runs for offline training; it needs --mode offline")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
     out = Path(args.out)
@@ -161,26 +174,31 @@ def run(args) -> dict:
         "moving_average": MOVING_AVERAGE, "wall_s": 0.0, "complete": False,
         "platform": {"python": platform.python_version(), "machine": platform.machine()},
     }
+    # a resumed table's time includes the earlier processes' (the runs themselves count theirs)
+    earlier_s = _earlier_wall_s(out) if args.resume else 0.0
     t0 = time.perf_counter()
     runs = []
 
     def checkpoint(partial=None):
-        meta["wall_s"] = time.perf_counter() - t0
+        meta["wall_s"] = earlier_s + time.perf_counter() - t0
         write_results(runs + ([partial] if partial else []), meta, out, figures=False)
 
     for seed in seeds:
         online = {}
         for algo in algos:
-            rows, t_run = [], time.perf_counter()
-
-            def progress(row, algo=algo, seed=seed, rows=rows, t_run=t_run):
+            def progress(run, algo=algo, seed=seed):
+                row = run.episodes[-1]
                 log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
                     f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
                     f"ok {row['success']} train {row['train_wall_s']:.1f}s")
-                rows.append(row)
-                checkpoint(_run_entry(algo, seed, "online", tasks, list(rows), time.perf_counter() - t_run,
-                                      complete=False))
-            r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress)
+                checkpoint(_run_entry(algo, seed, "online", tasks, list(run.episodes), run.wall_s, complete=False))
+            run_dir = _online_run_dir(args, out, algo, seed)
+            try:
+                r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress, run_dir=run_dir)
+            except (ValueError, RunDirError) as e:
+                raise UserError(str(e)) from None
+            if len(r.episodes) < args.episodes:  # only with --online-from, which refuses unfinished runs
+                raise UserError(f"{run_dir} has {len(r.episodes)} of {args.episodes} episodes")
             online[algo] = r
             runs.append(_run_entry(algo, seed, "online", tasks, r.episodes, r.wall_s))
         if args.mode == "offline":
@@ -196,8 +214,42 @@ def run(args) -> dict:
                                        train_wall_s=train_s, pool_episodes=int(pool.size)))
                 checkpoint()
     meta["complete"] = True
-    meta["wall_s"] = time.perf_counter() - t0
+    meta["wall_s"] = earlier_s + time.perf_counter() - t0
     return _printed(write_results(runs, meta, out, figures=not args.no_figures), str(out))
+
+
+RUNS_DIR = "runs"
+
+
+def _earlier_wall_s(out: Path) -> float:
+    try:
+        return float(json.loads((out / RESULTS_FILE).read_text())["meta"]["wall_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+
+
+def _online_run_dir(args, out: Path, algo: str, seed: int) -> Path:
+    """Where the online run of `algo`, `seed` is kept: a finished run under `--online-from`, or
+    `out/runs/ALGO-sSEED` (refused when it holds an earlier run and `--resume` is not given)."""
+    from reil.cli.main import UserError
+    from reil.data.rundir import CHECKPOINT_FILE, METRICS_FILE
+
+    name = f"{algo}-s{seed}"
+    if args.online_from:
+        found = [Path(d) / RUNS_DIR / name for d in args.online_from if (Path(d) / RUNS_DIR / name).is_dir()]
+        if not found:
+            raise UserError(f"--online-from: no online run {name} in {', '.join(args.online_from)} "
+                            f"(looked for DIR/{RUNS_DIR}/{name})")
+        path = found[0]
+        done = len((path / METRICS_FILE).read_text().splitlines()) if (path / METRICS_FILE).exists() else 0
+        if not (path / CHECKPOINT_FILE).exists() or done < args.episodes:
+            raise UserError(f"--online-from: {path} is not finished ({done} of {args.episodes} episodes); "
+                            "finish it with the command that made it and --resume")
+        return path
+    path = out / RUNS_DIR / name
+    if path.exists() and any(path.iterdir()) and not args.resume:
+        raise UserError(f"{path} holds an earlier run; pass --resume to continue it, or choose another --out")
+    return path
 
 
 def _command() -> str | None:

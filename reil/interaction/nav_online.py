@@ -30,24 +30,35 @@ exactly the context the policy saw.
 Offline protocol (`train_offline` + `evaluate`): a fresh learner trained for a number of epochs
 over all stored sequences, then evaluated in the simulator with the supervisor still watching
 (as the paper's offline rows report supervised steps), no learning during evaluation.
+
+An online run given a `run_dir` keeps it in `reil train`'s layout (`reil.data.rundir`): after
+every episode one metrics row (its `row` is the protocol's row), TensorBoard scalars and an
+atomic checkpoint of the learner state, the demonstrations, the PRNG key and the sequence memory.
+Called again with the same directory, the run continues from the last finished episode exactly
+as if it had not stopped; a finished run returns at once, memory included, which is how offline
+mode reuses online data without acting again.
 """
 from __future__ import annotations
 
 import functools
+import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Sequence
+from pathlib import Path
+from typing import Callable, NamedTuple, Sequence
 
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import reil
 from reil.algorithms.config import make_config
 from reil.algorithms.sequence import (
     SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
 )
+from reil.data.rundir import RunDir
 from reil.interaction.loop import Episode, Step, ZeroAgent, run_episode
 from reil.metrics.nav import episode_metrics
 from reil.supervisors.base import AlwaysInControl
@@ -175,6 +186,24 @@ def as_demo(record: dict) -> dict:
     return dict(obs=record["obs"][:-1], action=record["action"], f_demo=record["f_demo"], f_s=record["f_s"])
 
 
+def pad_demo(demo: dict | None, max_steps: int) -> dict:
+    """A demonstration (or none) in fixed shapes, `max_steps` frames: checkpoints need a template of
+    known shapes before they read anything."""
+    out = dict(obs=np.zeros((max_steps,) + OBS_SHAPE, np.uint8), action=np.zeros((max_steps, 2), np.float32),
+               f_demo=np.zeros(max_steps, np.float32), f_s=np.zeros(max_steps, np.float32))
+    if demo is not None:
+        for k in out:
+            out[k][:len(demo["action"])] = demo[k]
+    return out
+
+
+def unpad_demo(padded: dict, demo_len: int) -> dict | None:
+    """`pad_demo` undone; `demo_len` -1 means there was none."""
+    if demo_len < 0:
+        return None
+    return {k: np.asarray(v)[:demo_len] for k, v in padded.items()}
+
+
 def nav_metrics(ep: Episode) -> dict:
     """`reil.metrics.nav.episode_metrics` of one loop episode (labels on agent steps)."""
     acts = np.stack([s.action for s in ep.steps])
@@ -200,9 +229,10 @@ def supervisor_record(env, supervisor, seed: int, max_steps: int = MAX_STEPS) ->
     return episode_record(ep)
 
 
-def expert_demo(task: str, env, supervisor, seed: int) -> dict:
-    """One whole-task supervisor demonstration."""
-    return as_demo(supervisor_record(env, supervisor, seed))
+def expert_demo(task: str, env, supervisor, seed: int, max_steps: int = MAX_STEPS) -> dict:
+    """One whole-task supervisor demonstration (at most `max_steps`: the sequences leave room for
+    a demonstration of one episode's length)."""
+    return as_demo(supervisor_record(env, supervisor, seed, max_steps))
 
 
 def expert_memory(task: str, n: int, settings: NavSettings, seed: int = 77_000) -> SequenceMemory:
@@ -256,6 +286,7 @@ class NavRun:
     learner: SequenceLearner | None = None
     demos: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    """Seconds, over every process that worked on the run (`run_dir`)."""
 
 
 def _supervisor():
@@ -264,27 +295,71 @@ def _supervisor():
     return NavSupervisor()
 
 
+class _Saved(NamedTuple):
+    """An online run's checkpoint, as `end_episode` takes it (`state`, `buffer`)."""
+
+    state: tuple  # (learner state, {task: padded demonstration}, PRNG key)
+    buffer: SequenceMemory
+
+
+def online_run_dir(path, algo: str, tasks: Sequence[str], seed: int, n_episodes: int,
+                   settings: NavSettings) -> RunDir:
+    """The run directory of one online run: a new one, or `path` itself if it holds this same run
+    (algorithm, tasks, seed, episode count, sizes, config). Anything else is refused: continuing a
+    different run would mix two protocols in one memory."""
+    spec = {"task": ",".join(tasks), "algo": algo, "seed": int(seed), "budget": None,
+            "config": make_learner(algo, settings).config.to_dict(),
+            "nav": {"protocol": "online", "episodes": int(n_episodes), "settings": settings.to_dict(),
+                    "memory_capacity": max(int(n_episodes), 1)}}
+    path = Path(path)
+    if not (path / "run.json").exists():
+        return RunDir.create(path, {**spec, "reil_version": reil.__version__})
+    rd = RunDir.open(path)
+    want = json.loads(json.dumps(spec))  # as it reads back (tuples become lists)
+    diff = [k for k in want if rd.run.get(k) != want[k]]
+    if diff:
+        raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); "
+                         "choose another directory")
+    return rd
+
+
 def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, settings: NavSettings | None = None,
-               *, progress: Callable[[dict], None] | None = None, train: bool = True) -> NavRun:
+               *, progress: Callable[[NavRun], None] | None = None, train: bool = True, run_dir=None) -> NavRun:
     """Online IIL: `n_episodes` episodes, tasks alternating in the order given (multi-task when
     there are several), training between episodes. Returns a `NavRun` (rows: the four metrics
-    plus task, success, failure, p_tf_max, times, memory size)."""
+    plus task, success, failure, p_tf_max, times, memory size). `progress(run)` is called after
+    every episode (`run.episodes[-1]` is its row). With `run_dir` the run is checkpointed after
+    every episode and continued from there when called again (module docstring)."""
+    from reil.interaction.train import end_episode
+
     settings = settings or NavSettings()
     tasks = tuple(tasks)
     learner = make_learner(algo, settings)
     state = init_fn(learner)(jax.random.PRNGKey(seed))
     memory = sequence_memory_init(max(n_episodes, 1), settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
+    rd = None if run_dir is None else online_run_dir(run_dir, algo, tasks, seed, n_episodes, settings)
     envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
     sup = _supervisor()
     demos: dict[str, dict | None] = {t: None for t in envs}
-    if settings.demo == "expert":
-        for i, t in enumerate(envs):
-            demos[t] = expert_demo(t, envs[t], sup, seed=10_000 * (seed + 1) + i)
-    run = NavRun(algo, tasks, seed, settings, learner=learner, demos=demos)
     key = jax.random.PRNGKey(seed + 1)
-    t_run = time.perf_counter()
+    counters = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0}
+    rows: list[dict] = []
+    if rd is not None and rd.checkpoint_path.exists():
+        # end_episode saves the tuple `(saved.state, saved.buffer)`
+        template = ((state, {t: pad_demo(None, settings.max_steps) for t in envs}, key), memory)
+        tree, counters = rd.load_checkpoint(template)
+        (state, padded, key), memory = jax.tree.map(jnp.asarray, tree)
+        demos = {t: unpad_demo(padded[t], counters["demo_len"][t]) for t in envs}
+        rd.truncate_metrics(counters["episodes"])
+        rows = [m["row"] for m in rd.read_metrics()]
+    elif settings.demo == "expert":
+        for i, t in enumerate(envs):
+            demos[t] = expert_demo(t, envs[t], sup, seed=10_000 * (seed + 1) + i, max_steps=settings.max_steps)
+    run = NavRun(algo, tasks, seed, settings, episodes=rows, learner=learner, demos=demos,
+                 wall_s=counters["wall_time_s"])
+    n_before, wall_before, t_run = len(rows), counters["wall_time_s"], time.perf_counter()
     try:
-        for i in range(n_episodes):
+        for i in range(n_before, n_episodes):
             task = tasks[i % len(tasks)]
             demo = demos[task]
             agent = SequenceAgent(learner.policy(state, capacity=settings.seq_len), demo)
@@ -294,7 +369,8 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
             out = _outcome(ep)
             t0 = time.perf_counter()
             key, k = jax.random.split(key)
-            state, memory, _ = store_and_train(learner, state, memory, rec, demo, k, settings.seq_len, train=train)
+            state, memory, metrics = store_and_train(learner, state, memory, rec, demo, k, settings.seq_len,
+                                                     train=train)
             demos[task] = next_demo(settings, demo, rec, out["success"])
             row = {"episode": i, "task": task, **nav_metrics(ep), **out,
                    "takeovers": episode_takeovers(ep),
@@ -302,12 +378,23 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
                    "memory_size": int(memory.size), "episode_wall_s": ep.wall_time_s,
                    "train_wall_s": time.perf_counter() - t0}
             run.episodes.append(row)
+            run.wall_s = wall_before + time.perf_counter() - t_run
+            if rd is not None:
+                counters["demo_len"] = {t: -1 if d is None else len(d["action"]) for t, d in demos.items()}
+                saved = _Saved((state, {t: pad_demo(d, settings.max_steps) for t, d in demos.items()}, key), memory)
+                end_episode(rd, saved, counters, index=i, f_demo=ep.f_demo, terminated=bool(ep.steps[-1].terminated),
+                            metrics={name: float(v) for name, v in (metrics or {}).items()},
+                            extra={"row": row}, wall_time_s=run.wall_s)
             if progress is not None:
-                progress(row)
+                progress(run)
     finally:
         for e in envs.values():
             e.close()
-    run.state, run.memory, run.wall_s = state, memory, time.perf_counter() - t_run
+        if rd is not None:
+            rd.close()
+    run.state, run.memory = state, memory
+    if len(run.episodes) > n_before:  # a finished run that was only loaded keeps its recorded time
+        run.wall_s = wall_before + time.perf_counter() - t_run
     return run
 
 
@@ -426,5 +513,5 @@ def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supe
 
 __all__ = ["NAV_ENVS", "NavSettings", "NavRun", "SequenceAgent", "make_learner", "make_env",
            "episode_record", "as_demo", "store_and_train", "next_demo", "nav_metrics", "expert_demo", "supervisor_record",
-           "expert_memory", "run_online", "merge_memories",
+           "expert_memory", "pad_demo", "unpad_demo", "online_run_dir", "run_online", "merge_memories",
            "train_offline", "evaluate", "run_task_queue", "TF_THRESHOLD"]

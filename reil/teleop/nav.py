@@ -30,7 +30,7 @@ from reil.data.rundir import RunDir
 from reil.interaction.loop import Episode, Step
 from reil.interaction.nav_online import (
     OBS_SHAPE, NavSettings, SequenceAgent, episode_record, init_fn, make_learner, nav_metrics, next_demo,
-    store_and_train,
+    pad_demo, store_and_train, unpad_demo,
 )
 from reil.teleop.session import Session
 
@@ -100,7 +100,7 @@ class NavLearning:
             (state, demo), memory = tree
             self.state = jax.tree.map(jnp.asarray, state)
             self.memory = jax.tree.map(jnp.asarray, memory)
-            self.demo = _unpad_demo(demo, int(self.counters.get("demo_len", -1)))
+            self.demo = unpad_demo(demo, int(self.counters.get("demo_len", -1)))
             if resume:
                 rd.truncate_metrics(self.counters["episodes"])
 
@@ -160,13 +160,7 @@ class NavLearning:
         return _Saved((self.state, self._pad_demo(self.demo)), self.memory)
 
     def _pad_demo(self, demo: dict | None) -> dict:
-        n = self.settings.max_steps
-        out = dict(obs=np.zeros((n,) + OBS_SHAPE, np.uint8), action=np.zeros((n, 2), np.float32),
-                   f_demo=np.zeros(n, np.float32), f_s=np.zeros(n, np.float32))
-        if demo is not None:
-            for k in out:
-                out[k][:len(demo["action"])] = demo[k]
-        return out
+        return pad_demo(demo, self.settings.max_steps)
 
     def demo_len(self) -> int:
         """-1 before the first demonstration (the counters' `demo_len`)."""
@@ -187,12 +181,6 @@ def _all_finite(tree) -> bool:
 
 def _len(demo: dict | None) -> int:
     return 0 if demo is None else len(demo["action"])
-
-
-def _unpad_demo(padded: dict, demo_len: int) -> dict | None:
-    if demo_len < 0:
-        return None
-    return {k: np.asarray(v)[:demo_len] for k, v in padded.items()}
 
 
 class NavSession(Session):
