@@ -262,21 +262,25 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
     assert again["meta"]["wall_s"] >= first["meta"]["wall_s"]
     assert len((kept / "metrics.jsonl").read_text().splitlines()) == 2
 
+    # offline on all online data: ReIL trained on its own run and HG-DAgger's, made in another process
+    other = tmp_path / "other"
+    nav.run(args("--algos", "hg-dagger", "--out", str(other)))
     offline = tmp_path / "offline"
-    nav.run(args("--mode", "offline", "--offline-epochs", "1", "--eval-episodes", "1", "--out", str(offline),
-                 "--online-from", str(online)))
+    nav.run(args("--mode", "offline", "--pool-algos", "reil,hg-dagger", "--offline-epochs", "1",
+                 "--eval-episodes", "1", "--out", str(offline), "--online-from", str(online), str(other)))
     res = json.loads((offline / nav.RESULTS_FILE).read_text())
     by_mode = {r["mode"]: r for r in res["runs"]}
-    assert by_mode["online"]["episodes"] == first["runs"][0]["episodes"]
-    assert by_mode["offline"]["pool_episodes"] == 2 and len(by_mode["offline"]["episodes"]) == 1
+    assert len(res["runs"]) == 2 and by_mode["online"]["episodes"] == first["runs"][0]["episodes"]
+    assert by_mode["offline"]["pool_episodes"] == 4 and by_mode["offline"]["pool_algos"] == ["reil", "hg-dagger"]
+    assert len(by_mode["offline"]["episodes"]) == 1 and res["meta"]["pool_algos"] == ["reil", "hg-dagger"]
     assert not (offline / nav.RUNS_DIR).exists()
-    with pytest.raises(UserError, match="no online run hg-dagger-s0"):
-        nav.run(args("--mode", "offline", "--algos", "reil,hg-dagger", "--out", str(tmp_path / "x"),
+    with pytest.raises(UserError, match="no online run reil-only-bc-s0"):
+        nav.run(args("--mode", "offline", "--algos", "reil,reil-only-bc", "--out", str(tmp_path / "x"),
                      "--online-from", str(online)))
     with pytest.raises(UserError, match="not finished"):
         nav.run(args("--mode", "offline", "--episodes", "3", "--out", str(tmp_path / "x"),
                      "--online-from", str(online)))
-    with pytest.raises(UserError, match="needs --mode offline"):
+    with pytest.raises(UserError, match="need --mode offline"):
         nav.run(args("--out", str(tmp_path / "x"), "--online-from", str(online)))
 
 

@@ -95,6 +95,9 @@ def add_arguments(p) -> None:
     p.add_argument("--online-from", nargs="+", metavar="DIR", default=None,
                    help="offline: take the online runs from these earlier --out directories (DIR/runs/ALGO-sSEED, "
                         "finished) instead of running them")
+    p.add_argument("--pool-algos", default=None,
+                   help="offline: the algorithms whose online runs are pooled for training (default: --algos); "
+                        "e.g. all three online runs pooled, with --algos reil,hg-dagger trained offline on them")
     p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
                    help="run nothing: combine the results.json of these directories into --out")
     p.add_argument("--no-figures", action="store_true")
@@ -130,11 +133,11 @@ def _tasks(args) -> tuple[str, ...]:
     return tasks
 
 
-def _algos(args) -> list[str]:
+def _algos(spec: str) -> list[str]:
     from reil.algorithms.config import VARIANTS
     from reil.cli.main import UserError
 
-    algos = list(dict.fromkeys(a.strip() for a in args.algos.split(",") if a.strip()))
+    algos = list(dict.fromkeys(a.strip() for a in spec.split(",") if a.strip()))
     bad = [a for a in algos if a not in VARIANTS]
     if not algos or bad:
         raise UserError(f"unknown algorithm(s) {', '.join(bad)}; choose from {', '.join(VARIANTS)}")
@@ -151,15 +154,16 @@ def run(args) -> dict:
 
     if args.merge:
         return _printed(merge(args.merge, Path(args.out), figures=not args.no_figures), str(args.out))
-    tasks, algos = _tasks(args), _algos(args)
+    tasks, algos = _tasks(args), _algos(args.algos)
     if args.episodes < 1 or args.seeds < 1:
         raise UserError("--episodes and --seeds must be >= 1")
     try:
         settings = _settings(args)
     except ValueError as e:
         raise UserError(str(e)) from None
-    if args.online_from and args.mode != "offline":
-        raise UserError("--online-from reuses online runs for offline training; it needs --mode offline")
+    if (args.online_from or args.pool_algos) and args.mode != "offline":
+        raise UserError("--online-from and --pool-algos are about offline training; they need --mode offline")
+    pool_algos = _algos(args.pool_algos) if args.pool_algos else algos
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
     out = Path(args.out)
@@ -168,6 +172,7 @@ def run(args) -> dict:
         "task": ",".join(tasks), "mode": args.mode, "algos": algos, "episodes": args.episodes, "seeds": seeds,
         "offline_epochs": args.offline_epochs if args.mode == "offline" else None,
         "eval_episodes": args.eval_episodes if args.mode == "offline" else None,
+        "pool_algos": pool_algos if args.mode == "offline" else None,
         "settings": settings.to_dict(), "seq_len": settings.seq_len,
         "configs": {a: make_learner(a, settings).config.to_dict() for a in algos},
         "paper_protocol": _is_paper_protocol(args, settings),
@@ -185,7 +190,7 @@ def run(args) -> dict:
 
     for seed in seeds:
         online = {}
-        for algo in algos:
+        for algo in dict.fromkeys(algos + (pool_algos if args.mode == "offline" else [])):
             def progress(run, algo=algo, seed=seed):
                 row = run.episodes[-1]
                 log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
@@ -200,9 +205,10 @@ def run(args) -> dict:
             if len(r.episodes) < args.episodes:  # only with --online-from, which refuses unfinished runs
                 raise UserError(f"{run_dir} has {len(r.episodes)} of {args.episodes} episodes")
             online[algo] = r
-            runs.append(_run_entry(algo, seed, "online", tasks, r.episodes, r.wall_s))
+            if algo in algos:  # a pooled run's own row belongs to the table that lists it
+                runs.append(_run_entry(algo, seed, "online", tasks, r.episodes, r.wall_s))
         if args.mode == "offline":
-            pool = merge_memories([r.memory for r in online.values()])
+            pool = merge_memories([online[a].memory for a in pool_algos])
             for algo in algos:
                 learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings)
                 t_eval = time.perf_counter()
@@ -211,7 +217,7 @@ def run(args) -> dict:
                 log(f"[{algo} seed {seed}] offline: trained {train_s:.1f}s on {int(pool.size)} episodes, "
                     f"eval {summarize(rows)['episode_length']['mean']:.1f} steps/ep")
                 runs.append(_run_entry(algo, seed, "offline", tasks, rows, time.perf_counter() - t_eval,
-                                       train_wall_s=train_s, pool_episodes=int(pool.size)))
+                                       train_wall_s=train_s, pool_episodes=int(pool.size), pool_algos=pool_algos))
                 checkpoint()
     meta["complete"] = True
     meta["wall_s"] = earlier_s + time.perf_counter() - t0
@@ -265,7 +271,8 @@ def _printed(result: dict, out: str) -> dict:
 
 
 # The meta fields runs must share to be merged into one table: same protocol, same model.
-MERGE_KEYS = ("task", "mode", "episodes", "offline_epochs", "eval_episodes", "settings", "paper_protocol")
+MERGE_KEYS = ("task", "mode", "episodes", "offline_epochs", "eval_episodes", "pool_algos", "settings",
+              "paper_protocol")
 
 
 def merge(dirs, out: Path, figures: bool = True) -> dict:
