@@ -115,12 +115,12 @@ def test_training_runs_whole_chunks_without_recompiling_per_episode(learner, sta
     mem = sequence_memory_init(8, SEQ_LEN, (3,), 2)
     for i in range(3):
         mem = sequence_memory_add(mem, jax.tree.map(jnp.asarray, hand_built(i % 2 == 0, seed=i)))
-    cache_before = SequenceLearner.train_chunk._cache_size()
+    cache_before = SequenceLearner._train_chunk_whole._cache_size()
     st, total = state, 0
     for n_episodes in (1, 3, 5):
         st, metrics = learner.train_epochs(st, mem, jax.random.PRNGKey(n_episodes), n_episodes)
         total += learner.n_chunks(epoch_updates(n_episodes, learner.config)) * learner.chunk_blocks * 2
-    assert SequenceLearner.train_chunk._cache_size() == cache_before + 1
+    assert SequenceLearner._train_chunk_whole._cache_size() == cache_before + 1
     # 10 epochs x ceil(n / batch 4) updates, rounded up to chunks of 2 blocks x 2 critic updates
     assert int(st.step) == total == 12 + 12 + 20
     assert all(np.isfinite(float(v)) for v in metrics.values())
@@ -166,6 +166,43 @@ def two_way_task(rng, n, with_demo):
         seqs.append(pack_sequence(demo, ep, 12))
         labels.append(0.5 * s)
     return jax.tree.map(jnp.asarray, stack_sequences(seqs)), np.asarray(labels)
+
+
+def test_updates_over_minibatches_cut_after_their_longest_sequence_equal_the_uncut_updates():
+    # The padding after a sequence's bootstrap frame must change nothing: two 9-frame sequences
+    # in 24-frame slots are cut to 12 frames (length_buckets=4: cuts 6, 12, 18, 24).
+    import dataclasses
+
+    from reil.algorithms.sequence import cut_sequences, sequence_memory_sample
+
+    config = make_config("reil", "nav", batch_size=4)  # with TD3's target noise, drawn per frame
+    lrn = SequenceLearner(config, obs_shape=(3,), act_dim=2, latent=8, tc_length=4, tc_filters=4,
+                          critic_hidden=8, prev_action=True, chunk_blocks=1, length_buckets=4)
+    assert lrn.length_cuts(24) == (6, 12, 18, 24) and dataclasses.replace(lrn, length_buckets=1).length_cuts(24) == (24,)
+    st = jax.jit(lrn.init)(jax.random.PRNGKey(0))
+    mem = sequence_memory_init(4, 24, (3,), 2)
+    for q in (hand_built(True, seed=0), hand_built(False, seed=1)):
+        pad = lambda x: np.concatenate([x, np.zeros((24 - SEQ_LEN,) + x.shape[1:], x.dtype)])  # noqa: E731
+        mem = sequence_memory_add(mem, jax.tree.map(jnp.asarray, q._replace(
+            **{k: pad(getattr(q, k)) for k in ("obs", "action", "r_task", "terminated", "f_demo", "f_s")})))
+    # the maths: both losses and their gradients are the same on the cut batch
+    batch = sequence_memory_sample(mem, jax.random.PRNGKey(1), 4)
+    key = jax.random.PRNGKey(2)
+    for grad_of in (lambda b: jax.grad(lrn.critic_loss, has_aux=True)(st.critic, st, b, key),
+                    lambda b: jax.grad(lrn.actor_loss, has_aux=True)(st.actor, st.critic, b, True)):
+        (g_whole, m_whole), (g_cut, m_cut) = grad_of(batch), grad_of(cut_sequences(batch, 12))
+        for x, y in zip(jax.tree.leaves(g_whole), jax.tree.leaves(g_cut)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-7)
+        assert all(abs(float(m_whole[k]) - float(m_cut[k])) < 1e-6 for k in m_whole)
+    # the plumbing: the chunk draws train_block's minibatches (uncut, the two paths agree) and
+    # cuts them to 12 frames
+    plan, length = lrn.plan_chunk(mem, jax.random.PRNGKey(5))
+    assert length == 12 and len(plan) == 1 and len(plan[0][0]) == 2  # one block: 2 critic updates, 1 actor
+    uncut, _ = lrn._train_chunk_cut(st, mem, plan, 24)
+    whole, _ = lrn._train_chunk_whole(st, mem, jax.random.PRNGKey(5))
+    assert int(uncut.step) == int(whole.step) == 2
+    for x, y in zip(jax.tree.leaves(uncut), jax.tree.leaves(whole)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
 
 
 def test_demonstration_lets_the_model_imitate_what_the_task_wants():

@@ -150,8 +150,13 @@ def sequence_memory_add(mem: SequenceMemory, seq: SeqBatch) -> SequenceMemory:
     return SequenceMemory(data, jnp.minimum(mem.size + 1, cap), (mem.ptr + 1) % cap)
 
 
+def sample_indices(size, key, batch_size: int):
+    """`batch_size` slots drawn uniformly from the `size` filled ones."""
+    return jax.random.randint(key, (batch_size,), 0, jnp.maximum(size, 1))
+
+
 def sequence_memory_sample(mem: SequenceMemory, key, batch_size: int) -> SeqBatch:
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(mem.size, 1))
+    idx = sample_indices(mem.size, key, batch_size)
     return jax.tree.map(lambda a: a[idx], mem.data)
 
 
@@ -185,6 +190,12 @@ def pack_sequence(demo: dict | None, episode: dict, seq_len: int) -> SeqBatch:
     return SeqBatch(obs, act, r_task, term, f_demo, f_s, np.int32(demo_len), np.int32(ep_len))
 
 
+def cut_sequences(batch: SeqBatch, length: int) -> SeqBatch:
+    """The first `length` frames of every sequence (lengths unchanged)."""
+    return batch._replace(**{k: getattr(batch, k)[:, :length] for k in
+                             ("obs", "action", "r_task", "terminated", "f_demo", "f_s")})
+
+
 def stack_sequences(seqs: list[SeqBatch]) -> SeqBatch:
     return SeqBatch(*(np.stack(x) for x in zip(*seqs)))
 
@@ -208,6 +219,14 @@ class SequenceLearner:
     """Weight of the f_tf binary cross-entropy in the actor objective (the paper adds it unweighted)."""
     chunk_blocks: int = 8
     """TD3 blocks per jitted training call; the epoch schedule runs whole chunks."""
+    length_buckets: int = 1
+    """Each update computes over its minibatch cut after the longest sequence in it, rounded up
+    to one of this many lengths (`length_cuts`); 1: always the memory's whole sequence length.
+    Frames after a sequence's bootstrap frame change nothing an update sees (the model is causal,
+    the losses are masked to the sequence), so a cut only saves work: the memory's slots hold a
+    whole demonstration and a whole episode, 151 frames, where a target-hitting pair needs about
+    50. With more than one length the critic's target noise is drawn per frame (`target_noise`),
+    so that it does not depend on the cut either."""
 
     def _net(self, head: str) -> MimeticSNAIL:
         return MimeticSNAIL(
@@ -262,13 +281,22 @@ class SequenceLearner:
         inp = model_inputs(batch, self.prev_action)
         low, high = jnp.asarray(self.low), jnp.asarray(self.high)
         a_next, _ = self.pi(state.actor_target, inp)
-        noise = jnp.clip(c.target_noise * jax.random.normal(key, a_next.shape),
+        noise = jnp.clip(c.target_noise * self.target_noise(key, a_next.shape),
                          -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
         q_next = jnp.min(self.q(state.critic_target, inp, jnp.clip(a_next + noise, low, high)), axis=0)
         # Frame t bootstraps from frame t+1 of the same pass; the last column is never an episode frame.
         next_q = jnp.concatenate([q_next[:, 1:], jnp.zeros_like(q_next[:, :1])], axis=1)
         ft = frame_targets(batch, c)
         return jax.lax.stop_gradient(F.critic_target(ft.reward, ft.flags, c.gamma, next_q)), ft
+
+    def target_noise(self, key, shape):
+        """Standard normal noise `(B, T, A)` for TD3's target smoothing. With `length_buckets > 1`
+        frame t's noise comes from `fold_in(key, t)`, the same whatever length the batch is cut to."""
+        if self.length_buckets <= 1:
+            return jax.random.normal(key, shape)
+        b, t, a = shape
+        per_frame = jax.vmap(lambda i: jax.random.normal(jax.random.fold_in(key, i), (b, a)))(jnp.arange(t))
+        return jnp.swapaxes(per_frame, 0, 1)
 
     def critic_loss(self, critic_params, state: LearnerState, batch: SeqBatch, key):
         y, ft = self.critic_targets(state, batch, key)
@@ -301,33 +329,79 @@ class SequenceLearner:
     def update_actor(self, state: LearnerState, batch: SeqBatch, use_q: bool = True):
         return actor_step(self.config, self.actor_loss, state, batch, use_q)
 
+    def block_keys(self, key):
+        """The keys of one TD3 block: `(sample, noise)` per critic update, then the actor's sample."""
+        critic = []
+        if self.config.critic:
+            for _ in range(self.config.policy_delay):
+                key, kb, kn = jax.random.split(key, 3)
+                critic.append((kb, kn))
+        key, kb = jax.random.split(key)
+        return critic, kb
+
     def train_block(self, state: LearnerState, memory: SequenceMemory, key):
         """`policy_delay` critic updates then one delayed actor update (one actor update without a critic)."""
-        c = self.config
-        metrics = {}
-        if c.critic:
-            for _ in range(c.policy_delay):
-                key, kb, kn = jax.random.split(key, 3)
-                state, metrics = self.update_critic(state, sequence_memory_sample(memory, kb, c.batch_size), kn)
-        key, kb = jax.random.split(key)
-        state, am = self.update_actor(state, sequence_memory_sample(memory, kb, c.batch_size))
+        critic_keys, actor_key = self.block_keys(key)
+        b, metrics = self.config.batch_size, {}
+        for kb, kn in critic_keys:
+            state, metrics = self.update_critic(state, sequence_memory_sample(memory, kb, b), kn)
+        state, am = self.update_actor(state, sequence_memory_sample(memory, actor_key, b))
         return state, {**metrics, **am}
 
     @property
     def updates_per_block(self) -> int:
         return self.config.policy_delay if self.config.critic else 1
 
-    @functools.partial(jax.jit, static_argnums=0)
     def train_chunk(self, state: LearnerState, memory: SequenceMemory, key):
-        """`chunk_blocks` TD3 blocks in one compiled call; metrics of the last block.
+        """`chunk_blocks` TD3 blocks in one compiled call; metrics of the last block. With
+        `length_buckets > 1` the chunk's minibatches are drawn first, on the host (`plan_chunk`),
+        and the compiled call computes over their frames only."""
+        if len(self.length_cuts(memory.data.f_demo.shape[1])) == 1:
+            return self._train_chunk_whole(state, memory, key)
+        return self._train_chunk_cut(state, memory, *self.plan_chunk(memory, key))
 
-        A Python loop, not `lax.scan`: XLA's CPU backend ran this model's updates about 20x
-        slower inside a while loop (a ReIL block at the CPU sizes: 16 s in a scan, 0.8 s
-        unrolled), so the blocks are unrolled; compile time grows with `chunk_blocks`.
-        """
+    def plan_chunk(self, memory: SequenceMemory, key):
+        """`(plan, length)`: per block of the chunk `([(indices, noise key)] per critic update, the
+        actor's indices)`, drawn with `train_block`'s keys, and the shortest `length_cuts` length
+        that holds every drawn sequence with its bootstrap frame."""
+        b = self.config.batch_size
+        plan = []
+        for k in jax.random.split(key, self.chunk_blocks):
+            critic_keys, actor_key = self.block_keys(k)
+            plan.append(([(sample_indices(memory.size, kb, b), kn) for kb, kn in critic_keys],
+                         sample_indices(memory.size, actor_key, b)))
+        drawn = np.concatenate([np.asarray(i) for crit, a in plan for i in [*(x for x, _ in crit), a]])
+        longest = int(np.asarray(memory.data.demo_len + memory.data.ep_len)[drawn].max()) + 1
+        return plan, next(n for n in self.length_cuts(memory.data.f_demo.shape[1]) if n >= longest)
+
+    def length_cuts(self, seq_len: int) -> tuple[int, ...]:
+        """The lengths a minibatch of `seq_len`-frame slots may be cut to (`length_buckets` of them,
+        evenly spaced: one compiled chunk per length used)."""
+        n = max(1, min(self.length_buckets, seq_len))
+        return tuple(sorted({math.ceil(seq_len * (i + 1) / n) for i in range(n)}))
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def _train_chunk_whole(self, state: LearnerState, memory: SequenceMemory, key):
+        # A Python loop, not `lax.scan`: XLA's CPU backend ran this model's updates about 20x
+        # slower inside a while loop (a ReIL block at the CPU sizes: 16 s in a scan, 0.8 s
+        # unrolled), so the blocks are unrolled; compile time grows with `chunk_blocks`. The same
+        # holds for `lax.switch`/`cond` (measured 7-12x slower), hence the host-side choice of cut.
         metrics = None
         for k in jax.random.split(key, self.chunk_blocks):
             state, metrics = self.train_block(state, memory, k)
+        return state, metrics
+
+    @functools.partial(jax.jit, static_argnums=(0, 4))
+    def _train_chunk_cut(self, state: LearnerState, memory: SequenceMemory, plan, length: int):
+        """`train_block`'s updates on the minibatches `plan` names, each cut to `length` frames."""
+        def batch(idx):
+            return cut_sequences(jax.tree.map(lambda a: a[idx], memory.data), length)
+        metrics = {}
+        for critic, actor_idx in plan:
+            for idx, kn in critic:
+                state, metrics = self.update_critic(state, batch(idx), kn)
+            state, am = self.update_actor(state, batch(actor_idx))
+            metrics = {**metrics, **am}
         return state, metrics
 
     def n_chunks(self, n_updates: int) -> int:
@@ -404,4 +478,4 @@ class SequencePolicy:
 __all__ = ["SeqBatch", "SequenceMemory", "SequenceLearner", "SequencePolicy", "FrameTargets", "segment_masks",
            "time_index", "previous_in_segment", "model_inputs", "frame_targets", "epoch_updates",
            "sequence_memory_init", "sequence_memory_add", "sequence_memory_sample", "pack_sequence",
-           "stack_sequences", "masked_mean"]
+           "stack_sequences", "cut_sequences", "sample_indices", "masked_mean"]

@@ -87,6 +87,9 @@ def add_arguments(p) -> None:
     g.add_argument("--batch", type=int, default=None, help="minibatch of sequences (paper: 32)")
     g.add_argument("--epochs-per-episode", type=int, default=None, help="paper: 10")
     g.add_argument("--chunk-blocks", type=int, default=4, help="TD3 blocks per compiled training call")
+    g.add_argument("--length-buckets", type=int, default=8,
+                   help="updates skip the padding after a minibatch's longest sequence, cut to one of this many "
+                        "lengths (1: never; results then match runs made before the cut existed)")
     g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
     g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
                    help="what conditions an episode (reil.interaction.nav_online)")
@@ -110,6 +113,7 @@ def _settings(args):
     return NavSettings(latent=args.latent, tc_length=args.tc_length, tc_filters=args.tc_filters,
                        critic_hidden=args.critic_hidden, batch_size=args.batch,
                        epochs_per_episode=args.epochs_per_episode, chunk_blocks=args.chunk_blocks,
+                       length_buckets=args.length_buckets,
                        demo=args.demo, max_steps=args.max_steps)
 
 

@@ -86,12 +86,18 @@ class NavSettings:
     epochs_per_episode: int | None = None
     """None: the paper's 10."""
     chunk_blocks: int = 4
+    length_buckets: int = 8
+    """Updates compute over their minibatch cut after its longest sequence, rounded up to one of
+    this many lengths (`SequenceLearner.length_buckets`; 1: the whole 151-frame slots). The same
+    maths, less work: a target-hitting pair fills about 50 of 151 frames."""
     demo: str = "last-success"
     max_steps: int = MAX_STEPS
 
     def __post_init__(self):
         if self.demo not in DEMO_CHOICES:
             raise ValueError(f"demo must be one of {', '.join(DEMO_CHOICES)}, got {self.demo!r}")
+        if self.length_buckets < 1:
+            raise ValueError(f"length_buckets must be >= 1, got {self.length_buckets}")
 
     @property
     def seq_len(self) -> int:
@@ -115,7 +121,7 @@ def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
     return SequenceLearner(config, obs_shape=OBS_SHAPE, act_dim=2, latent=settings.latent,
                            tc_length=settings.tc_length, tc_filters=settings.tc_filters,
                            critic_hidden=settings.critic_hidden, prev_action=settings.prev_action,
-                           chunk_blocks=settings.chunk_blocks)
+                           chunk_blocks=settings.chunk_blocks, length_buckets=settings.length_buckets)
 
 
 @functools.lru_cache(maxsize=None)
@@ -315,8 +321,10 @@ def online_run_dir(path, algo: str, tasks: Sequence[str], seed: int, n_episodes:
     if not (path / "run.json").exists():
         return RunDir.create(path, {**spec, "reil_version": reil.__version__})
     rd = RunDir.open(path)
-    want = json.loads(json.dumps(spec))  # as it reads back (tuples become lists)
-    diff = [k for k in want if rd.run.get(k) != want[k]]
+    want, have = json.loads(json.dumps(spec)), json.loads(json.dumps(rd.run))  # as it reads back
+    for run in (want, have):  # how much padding the updates skip is not part of the run's identity
+        run["nav"]["settings"].pop("length_buckets", None)
+    diff = [k for k in want if have.get(k) != want[k]]
     if diff:
         raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); "
                          "choose another directory")
