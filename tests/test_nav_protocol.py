@@ -282,6 +282,9 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
                      "--online-from", str(online)))
     with pytest.raises(UserError, match="need --mode offline"):
         nav.run(args("--out", str(tmp_path / "x"), "--online-from", str(online)))
+    (kept / "checkpoint.msgpack").write_bytes(b"not a checkpoint")
+    with pytest.raises(UserError, match="corrupt checkpoint"):
+        nav.run(args("--out", str(online), "--resume"))
 
 
 def _rows(rng, n, length):

@@ -152,7 +152,6 @@ def _algos(spec: str) -> list[str]:
 
 def run(args) -> dict:
     from reil.cli.main import UserError
-    from reil.data.rundir import RunDirError
     from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
     from reil.metrics.nav import summarize
 
@@ -200,11 +199,17 @@ def run(args) -> dict:
                 log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
                     f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
                     f"ok {row['success']} train {row['train_wall_s']:.1f}s")
-                checkpoint(_run_entry(algo, seed, "online", tasks, list(run.episodes), run.wall_s, complete=False))
-            run_dir = _online_run_dir(args, out, algo, seed)
+                if algo in algos:
+                    checkpoint(_run_entry(algo, seed, "online", tasks, list(run.episodes), run.wall_s,
+                                          complete=False))
             try:
+                run_dir = _online_run_dir(args, out, algo, seed)
+                done = _episodes_kept(run_dir)
+                if done:
+                    log(f"[{algo} seed {seed}] {run_dir}: {done} of {args.episodes} episodes kept, "
+                        + ("continuing" if done < args.episodes else "finished"))
                 r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress, run_dir=run_dir)
-            except (ValueError, RunDirError) as e:
+            except ValueError as e:  # RunDirError included: a foreign or corrupt run directory
                 raise UserError(str(e)) from None
             if len(r.episodes) < args.episodes:  # only with --online-from, which refuses unfinished runs
                 raise UserError(f"{run_dir} has {len(r.episodes)} of {args.episodes} episodes")
@@ -238,11 +243,19 @@ def _earlier_wall_s(out: Path) -> float:
         return 0.0
 
 
+def _episodes_kept(run_dir: Path) -> int:
+    """Episodes the run directory's checkpoint holds (0: none yet)."""
+    from reil.data.rundir import RunDir
+
+    if not (run_dir / "run.json").exists():
+        return 0
+    return int(RunDir.open(run_dir).load_counters().get("episodes", 0))
+
+
 def _online_run_dir(args, out: Path, algo: str, seed: int) -> Path:
     """Where the online run of `algo`, `seed` is kept: a finished run under `--online-from`, or
     `out/runs/ALGO-sSEED` (refused when it holds an earlier run and `--resume` is not given)."""
     from reil.cli.main import UserError
-    from reil.data.rundir import CHECKPOINT_FILE, METRICS_FILE
 
     name = f"{algo}-s{seed}"
     if args.online_from:
@@ -251,8 +264,8 @@ def _online_run_dir(args, out: Path, algo: str, seed: int) -> Path:
             raise UserError(f"--online-from: no online run {name} in {', '.join(args.online_from)} "
                             f"(looked for DIR/{RUNS_DIR}/{name})")
         path = found[0]
-        done = len((path / METRICS_FILE).read_text().splitlines()) if (path / METRICS_FILE).exists() else 0
-        if not (path / CHECKPOINT_FILE).exists() or done < args.episodes:
+        done = _episodes_kept(path)
+        if done < args.episodes:
             raise UserError(f"--online-from: {path} is not finished ({done} of {args.episodes} episodes); "
                             "finish it with the command that made it and --resume")
         return path

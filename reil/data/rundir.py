@@ -133,6 +133,16 @@ class RunDir:
             raise RunDirError(f"corrupt checkpoint {p}: {type(e).__name__}: {e}") from None
         return jax.tree.map(np.asarray, tree), counters
 
+    def load_counters(self) -> dict:
+        """The checkpoint's counters alone (`{}` before the first checkpoint)."""
+        p = self.checkpoint_path
+        if not p.exists():
+            return {}
+        try:
+            return json.loads(flax.serialization.msgpack_restore(p.read_bytes())["counters"])
+        except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt checkpoint
+            raise RunDirError(f"corrupt checkpoint {p}: {type(e).__name__}: {e}") from None
+
     def write_summary(self, summary: dict) -> None:
         atomic_write(self.path / SUMMARY_FILE, json.dumps(summary, indent=2, sort_keys=True).encode())
 
