@@ -342,10 +342,16 @@ class SequenceLearner:
     def train_block(self, state: LearnerState, memory: SequenceMemory, key):
         """`policy_delay` critic updates then one delayed actor update (one actor update without a critic)."""
         critic_keys, actor_key = self.block_keys(key)
-        b, metrics = self.config.batch_size, {}
-        for kb, kn in critic_keys:
-            state, metrics = self.update_critic(state, sequence_memory_sample(memory, kb, b), kn)
-        state, am = self.update_actor(state, sequence_memory_sample(memory, actor_key, b))
+        b = self.config.batch_size
+        return self._block(state, [(sequence_memory_sample(memory, kb, b), kn) for kb, kn in critic_keys],
+                           sequence_memory_sample(memory, actor_key, b))
+
+    def _block(self, state: LearnerState, critic: list, actor_batch: SeqBatch):
+        """One TD3 block on given minibatches: `critic` is `[(batch, noise key)]`."""
+        metrics = {}
+        for batch, kn in critic:
+            state, metrics = self.update_critic(state, batch, kn)
+        state, am = self.update_actor(state, actor_batch)
         return state, {**metrics, **am}
 
     @property
@@ -396,12 +402,9 @@ class SequenceLearner:
         """`train_block`'s updates on the minibatches `plan` names, each cut to `length` frames."""
         def batch(idx):
             return cut_sequences(jax.tree.map(lambda a: a[idx], memory.data), length)
-        metrics = {}
+        metrics = None
         for critic, actor_idx in plan:
-            for idx, kn in critic:
-                state, metrics = self.update_critic(state, batch(idx), kn)
-            state, am = self.update_actor(state, batch(actor_idx))
-            metrics = {**metrics, **am}
+            state, metrics = self._block(state, [(batch(i), kn) for i, kn in critic], batch(actor_idx))
         return state, metrics
 
     def n_chunks(self, n_updates: int) -> int:
