@@ -87,9 +87,9 @@ def add_arguments(p) -> None:
     g.add_argument("--batch", type=int, default=None, help="minibatch of sequences (paper: 32)")
     g.add_argument("--epochs-per-episode", type=int, default=None, help="paper: 10")
     g.add_argument("--chunk-blocks", type=int, default=4, help="TD3 blocks per compiled training call")
-    g.add_argument("--length-buckets", type=int, default=8,
+    g.add_argument("--length-buckets", type=int, default=1,
                    help="updates skip the padding after a minibatch's longest sequence, cut to one of this many "
-                        "lengths (1: never; results then match runs made before the cut existed)")
+                        "lengths (default 1: never, the earlier path draw for draw; docs/snail.md)")
     g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
     g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
                    help="what conditions an episode (reil.interaction.nav_online)")

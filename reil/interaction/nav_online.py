@@ -86,10 +86,12 @@ class NavSettings:
     epochs_per_episode: int | None = None
     """None: the paper's 10."""
     chunk_blocks: int = 4
-    length_buckets: int = 8
+    length_buckets: int = 1
     """Updates compute over their minibatch cut after its longest sequence, rounded up to one of
     this many lengths (`SequenceLearner.length_buckets`; 1: the whole 151-frame slots). The same
-    maths, less work: a target-hitting pair fills about 50 of 151 frames."""
+    maths on fewer frames, but each cut length compiles once, and a minibatch is cut only as far
+    as its longest sequence: over a 20-episode TH run 8 lengths were slower than 1 (528 s against
+    463 s, docs/snail.md), so it stays opt-in until a full run shows a gain."""
     demo: str = "last-success"
     max_steps: int = MAX_STEPS
 
