@@ -391,7 +391,7 @@ class SequenceLearner:
         # A Python loop, not `lax.scan`: XLA's CPU backend ran this model's updates about 20x
         # slower inside a while loop (a ReIL block at the CPU sizes: 16 s in a scan, 0.8 s
         # unrolled), so the blocks are unrolled; compile time grows with `chunk_blocks`. The same
-        # holds for `lax.switch`/`cond` (measured 7-12x slower), hence the host-side choice of cut.
+        # held for `lax.switch` in a first version (several times slower), hence the host-side cut.
         metrics = None
         for k in jax.random.split(key, self.chunk_blocks):
             state, metrics = self.train_block(state, memory, k)
