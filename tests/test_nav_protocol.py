@@ -3,6 +3,7 @@ agent adapter, online and offline runs, the task queue and the bench's files. Ti
 8-step episodes keep it fast; one learner configuration is shared so that it compiles once."""
 import argparse
 import json
+import math
 
 import gymnasium as gym
 import jax
@@ -118,7 +119,13 @@ def test_online_run_records_the_nav_metrics_per_episode_and_the_memory_grows(onl
 
 def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_four_metrics(online_run):
     run, _ = online_run
-    learner, state, wall = train_offline("reil", run.memory, epochs=1, seed=0, settings=TINY)
+    seen = []
+    learner, state, wall = train_offline("reil", run.memory, epochs=3, seed=0, settings=TINY,
+                                         progress=lambda done, total: seen.append((done, total)))
+    # one report per compiled chunk, in updates: 3 epochs of ceil(2 / batch) updates, in whole chunks
+    per_chunk = learner.chunk_blocks * learner.updates_per_block
+    total = learner.n_chunks(3 * math.ceil(2 / learner.config.batch_size)) * per_chunk
+    assert seen == [(per_chunk * (i + 1), total) for i in range(total // per_chunk)]
     assert wall >= 0.0 and not jax.tree.all(jax.tree.map(lambda a, b: bool(np.all(a == b)), state.actor,
                                                         init_fn(learner)(jax.random.PRNGKey(10_000)).actor))
     rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
@@ -152,16 +159,23 @@ def test_an_online_run_stopped_after_an_episode_continues_from_its_run_directory
     seen = []
     resumed = run_online("reil", ["oa"], 3, seed=0, settings=settings, run_dir=tmp_path / "r",
                          progress=lambda r: seen.append(r.episodes[-1]["episode"]))
-    assert seen == [2]  # only the missing episode was acted
+    assert seen == [2] and resumed.restored == 2 and whole.restored == 0  # only the missing episode was acted
     assert _without_times(resumed.episodes) == _without_times(whole.episodes)
     assert _same_tree(resumed.state, whole.state) and _same_tree(resumed.memory, whole.memory)
     assert _same_tree(resumed.demos, whole.demos) and len(resumed.demos["oa"]["action"]) == TINY.max_steps
     # a finished run comes back at once, memory included (offline mode reuses it this way)
     again = run_online("reil", ["oa"], 3, seed=0, settings=settings, run_dir=tmp_path / "r", progress=seen.append)
-    assert len(seen) == 1 and _same_tree(again.memory, whole.memory)
+    assert len(seen) == 1 and again.restored == 3 and _same_tree(again.memory, whole.memory)
     assert again.wall_s == pytest.approx(resumed.wall_s, abs=0.5)
     with pytest.raises(ValueError, match="differs in seed"):
         run_online("reil", ["oa"], 3, seed=1, settings=settings, run_dir=tmp_path / "r")
+    # a speed knob is not part of the run's identity (NavSettings.SPEED_ONLY); the protocol is
+    faster = run_online("reil", ["oa"], 3, seed=0, run_dir=tmp_path / "r",
+                        settings=NavSettings(**{**settings.to_dict(), "length_buckets": 2}))
+    assert faster.restored == 3 and _same_tree(faster.state, whole.state)
+    with pytest.raises(ValueError, match="differs in nav"):
+        run_online("reil", ["oa"], 3, seed=0, run_dir=tmp_path / "r",
+                   settings=NavSettings(**{**settings.to_dict(), "tc_filters": settings.tc_filters + 1}))
 
 
 class ScriptedTfAgent:

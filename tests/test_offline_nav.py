@@ -39,7 +39,8 @@ def test_offline_nav_dataset_trains_a_run_directory_that_eval_reports_nav_metric
     ds, run = tmp_path / "ds", tmp_path / "off"
     lengths = _dataset(ds)
     assert main(["train", "--offline", str(ds), "--run-dir", str(run), "--epochs", "2", *TINY]) == 0
-    assert "2 episodes (1 successful" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "2 episodes (1 successful" in out and "\rupdates " in out  # progress, in updates, then the summary
 
     rd = RunDir.open(run)
     assert rd.run["task"] == "nav-th" and rd.run["nav"]["settings"]["latent"] == 8

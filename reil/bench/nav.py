@@ -152,6 +152,7 @@ def _algos(spec: str) -> list[str]:
 
 def run(args) -> dict:
     from reil.cli.main import UserError
+    from reil.data.rundir import CHECKPOINT_FILE
     from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
     from reil.metrics.nav import summarize
 
@@ -196,6 +197,8 @@ def run(args) -> dict:
         for algo in dict.fromkeys(algos + (pool_algos if args.mode == "offline" else [])):
             def progress(run, algo=algo, seed=seed):
                 row = run.episodes[-1]
+                if run.restored and row["episode"] == run.restored:
+                    log(f"[{algo} seed {seed}] continued after the {run.restored} episodes kept")
                 log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
                     f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
                     f"ok {row['success']} train {row['train_wall_s']:.1f}s")
@@ -204,11 +207,11 @@ def run(args) -> dict:
                                           complete=False))
             try:
                 run_dir = _online_run_dir(args, out, algo, seed)
-                done = _episodes_kept(run_dir)
-                if done:
-                    log(f"[{algo} seed {seed}] {run_dir}: {done} of {args.episodes} episodes kept, "
-                        + ("continuing" if done < args.episodes else "finished"))
+                if (run_dir / CHECKPOINT_FILE).exists():
+                    log(f"[{algo} seed {seed}] {run_dir}: loading the episodes kept there")
                 r = run_online(algo, tasks, args.episodes, seed, settings, progress=progress, run_dir=run_dir)
+                if r.restored == len(r.episodes) > 0:
+                    log(f"[{algo} seed {seed}] {run_dir}: all {r.restored} episodes kept, finished")
             except ValueError as e:  # RunDirError included: a foreign or corrupt run directory
                 raise UserError(str(e)) from None
             if len(r.episodes) < args.episodes:  # only with --online-from, which refuses unfinished runs
@@ -219,7 +222,8 @@ def run(args) -> dict:
         if args.mode == "offline":
             pool = merge_memories([online[a].memory for a in pool_algos])
             for algo in algos:
-                learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings)
+                learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings,
+                                                        progress=_tenths(log, f"[{algo} seed {seed}] offline"))
                 t_eval = time.perf_counter()
                 rows = evaluate(learner, state, tasks, args.eval_episodes, seed, settings,
                                 demos=online[algo].demos)
@@ -234,6 +238,19 @@ def run(args) -> dict:
 
 
 RUNS_DIR = "runs"
+
+
+def _tenths(log, prefix: str):
+    """A `train_offline` progress callback that logs each tenth of the updates, with a time estimate."""
+    t0, logged = time.perf_counter(), [0]
+
+    def report(done: int, total: int) -> None:
+        tenth = 10 * done // total
+        if tenth > logged[0]:
+            logged[0] = tenth
+            elapsed = time.perf_counter() - t0
+            log(f"{prefix}: {done}/{total} updates, {elapsed:.0f}s, about {elapsed * (total - done) / done:.0f}s left")
+    return report
 
 
 def _earlier_wall_s(out: Path) -> float:

@@ -173,7 +173,7 @@ def nav_episodes(dataset, tr) -> list[tuple[dict, bool]]:
 
 
 def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epochs: int,
-                      memory_capacity: int) -> dict:
+                      memory_capacity: int, progress: bool = False) -> dict:
     """Navigation: dataset episodes -> sequence memory -> `nav_online.train_offline` -> a
     navigation run directory (see the module docstring)."""
     import jax
@@ -203,7 +203,10 @@ def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epoc
     for rec, success in episodes:
         memory = sequence_memory_add(memory, pack_sequence(demo, rec, settings.seq_len))
         demo = next_demo(settings, demo, rec, success)
-    learner, state, wall_s = nav_train_offline(algo, memory, epochs, seed, settings)
+    def shown(done, total):
+        print(f"\rupdates {done}/{total}", end="" if done < total else "\n", flush=True)
+    learner, state, wall_s = nav_train_offline(algo, memory, epochs, seed, settings,
+                                               progress=shown if progress else None)
     if not all(bool(np.all(np.isfinite(x))) for x in jax.tree.leaves(jax.device_get(state.actor))):
         rd.close()
         raise UserError(f"a loss became NaN/inf during {epochs} offline epochs; no checkpoint written")
@@ -256,7 +259,8 @@ def _run_offline_nav(args, tr) -> int:
     if args.set:
         raise UserError("--set is not available for navigation; use the learner size options")
     epochs = NAV_EPOCHS if args.epochs is None else args.epochs
-    s = train_offline_nav(args.offline, tr, args.algo, args.seed, args.run_dir, nav_settings(args), epochs, args.memory)
+    s = train_offline_nav(args.offline, tr, args.algo, args.seed, args.run_dir, nav_settings(args), epochs, args.memory,
+                          progress=not args.no_progress)
     print(f"offline {s['task']} {s['algo']} seed {s['seed']}: {s['episodes']} episodes ({s['successes']} successful, "
           f"{s['supervised_steps']} of {s['rows']} steps supervised) | {s['epochs']} epochs, {s['updates']} updates | "
           f"{s['wall_time_s']:.1f} s | run directory {s['run_dir']}")

@@ -117,31 +117,36 @@ class RunDir:
                    "counters": json.dumps(counters, sort_keys=True)}
         atomic_write(self.checkpoint_path, flax.serialization.msgpack_serialize(payload))
 
-    def load_checkpoint(self, template):
-        """Returns `(tree, counters)`; `template` gives the tree's structure (e.g. fresh state)."""
+    def _payload(self) -> dict:
+        """The checkpoint decoded: `{"tree": state dict, "counters": dict}`. A file that does not
+        decode is a corrupt checkpoint (one `RunDirError` line, not a msgpack traceback)."""
         p = self.checkpoint_path
         if not p.exists():
             raise RunDirError(f"no checkpoint in {self.path} (the run stopped before its first episode ended)")
         try:
             payload = flax.serialization.msgpack_restore(p.read_bytes())
+            return {"tree": payload["tree"], "counters": json.loads(payload["counters"])}
+        except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt checkpoint
+            raise self._corrupt(e) from None
+
+    def _corrupt(self, e: Exception) -> RunDirError:
+        return RunDirError(f"corrupt checkpoint {self.checkpoint_path}: {type(e).__name__}: {e}")
+
+    def load_checkpoint(self, template):
+        """Returns `(tree, counters)`; `template` gives the tree's structure (e.g. fresh state)."""
+        payload = self._payload()
+        try:
             tree = flax.serialization.from_state_dict(template, payload["tree"])
-            counters = json.loads(payload["counters"])
             jax.tree.map(lambda t, x: _check_shape(t, x), template, tree)
         except RunDirError:
             raise
-        except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt checkpoint
-            raise RunDirError(f"corrupt checkpoint {p}: {type(e).__name__}: {e}") from None
-        return jax.tree.map(np.asarray, tree), counters
+        except Exception as e:  # noqa: BLE001 - a tree of another structure is a corrupt checkpoint too
+            raise self._corrupt(e) from None
+        return jax.tree.map(np.asarray, tree), payload["counters"]
 
     def load_counters(self) -> dict:
         """The checkpoint's counters alone (`{}` before the first checkpoint)."""
-        p = self.checkpoint_path
-        if not p.exists():
-            return {}
-        try:
-            return json.loads(flax.serialization.msgpack_restore(p.read_bytes())["counters"])
-        except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt checkpoint
-            raise RunDirError(f"corrupt checkpoint {p}: {type(e).__name__}: {e}") from None
+        return self._payload()["counters"] if self.checkpoint_path.exists() else {}
 
     def write_summary(self, summary: dict) -> None:
         atomic_write(self.path / SUMMARY_FILE, json.dumps(summary, indent=2, sort_keys=True).encode())

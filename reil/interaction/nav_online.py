@@ -46,7 +46,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, ClassVar, NamedTuple, Sequence
 
 import gymnasium as gym
 import jax
@@ -94,6 +94,11 @@ class NavSettings:
     463 s, docs/snail.md), so it stays opt-in until a full run shows a gain."""
     demo: str = "last-success"
     max_steps: int = MAX_STEPS
+
+    SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets",)
+    """Settings that change how fast updates run, not the protocol, so a run may be continued with
+    other values (`online_run_dir`). length_buckets only skips padding. Not chunk_blocks: the
+    number of chunks sets how the PRNG key is split, so it changes which minibatches are drawn."""
 
     def __post_init__(self):
         if self.demo not in DEMO_CHOICES:
@@ -295,6 +300,8 @@ class NavRun:
     demos: dict = field(default_factory=dict)
     wall_s: float = 0.0
     """Seconds, over every process that worked on the run (`run_dir`)."""
+    restored: int = 0
+    """Episodes loaded from `run_dir`'s checkpoint rather than run by this call."""
 
 
 def _supervisor():
@@ -324,8 +331,9 @@ def online_run_dir(path, algo: str, tasks: Sequence[str], seed: int, n_episodes:
         return RunDir.create(path, {**spec, "reil_version": reil.__version__})
     rd = RunDir.open(path)
     want, have = json.loads(json.dumps(spec)), json.loads(json.dumps(rd.run))  # as it reads back
-    for run in (want, have):  # how much padding the updates skip is not part of the run's identity
-        run["nav"]["settings"].pop("length_buckets", None)
+    for run in (want, have):  # speed knobs change how fast a run goes, not which run it is
+        for k in NavSettings.SPEED_ONLY:
+            run["nav"]["settings"].pop(k, None)
     diff = [k for k in want if have.get(k) != want[k]]
     if diff:
         raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); "
@@ -366,7 +374,7 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
         for i, t in enumerate(envs):
             demos[t] = expert_demo(t, envs[t], sup, seed=10_000 * (seed + 1) + i, max_steps=settings.max_steps)
     run = NavRun(algo, tasks, seed, settings, episodes=rows, learner=learner, demos=demos,
-                 wall_s=counters["wall_time_s"])
+                 wall_s=counters["wall_time_s"], restored=len(rows))
     n_before, wall_before, t_run = len(rows), counters["wall_time_s"], time.perf_counter()
     try:
         for i in range(n_before, n_episodes):
@@ -418,18 +426,25 @@ def merge_memories(memories: Sequence[SequenceMemory]) -> SequenceMemory:
 
 
 def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
-                  settings: NavSettings | None = None):
+                  settings: NavSettings | None = None, progress: Callable[[int, int], None] | None = None):
     """A fresh learner trained for `epochs` passes over `memory` (one pass: `ceil(N / batch)`
-    minibatches, the online schedule's epoch). Returns `(learner, state, wall_s)`."""
+    minibatches, the online schedule's epoch). Returns `(learner, state, wall_s)`.
+    `progress(done, total)` is called after every compiled chunk, in learner updates (whole
+    chunks: `total` is the requested count rounded up)."""
     settings = settings or NavSettings()
     learner = make_learner(algo, settings)
     state = init_fn(learner)(jax.random.PRNGKey(10_000 + seed))
     n = int(memory.size)
     updates = epochs * math.ceil(n / learner.config.batch_size)
+    n_chunks = learner.n_chunks(updates)
+    per_chunk = learner.chunk_blocks * learner.updates_per_block
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(20_000 + seed)
-    for k in jax.random.split(key, learner.n_chunks(updates)) if updates else ():
+    for i, k in enumerate(jax.random.split(key, n_chunks) if n_chunks else ()):
         state, _ = learner.train_chunk(state, memory, k)
+        if progress is not None:
+            jax.block_until_ready(state.actor)  # report finished work, not queued work
+            progress((i + 1) * per_chunk, n_chunks * per_chunk)
     jax.block_until_ready(state.actor)
     return learner, state, time.perf_counter() - t0
 
