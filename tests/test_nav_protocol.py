@@ -121,11 +121,12 @@ def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_
     run, _ = online_run
     seen = []
     learner, state, wall = train_offline("reil", run.memory, epochs=3, seed=0, settings=TINY,
-                                         progress=lambda done, total: seen.append((done, total)))
+                                         progress=lambda done, total, m: seen.append((done, total, m)))
     # one report per compiled chunk, in updates: 3 epochs of ceil(2 / batch) updates, in whole chunks
     per_chunk = learner.chunk_blocks * learner.updates_per_block
     total = learner.n_chunks(3 * math.ceil(2 / learner.config.batch_size)) * per_chunk
-    assert seen == [(per_chunk * (i + 1), total) for i in range(total // per_chunk)]
+    assert [(d, t) for d, t, _ in seen] == [(per_chunk * (i + 1), total) for i in range(total // per_chunk)]
+    assert all(isinstance(m["values/q"], float) and np.isfinite(m["losses/critic"]) for *_, m in seen)
     assert wall >= 0.0 and not jax.tree.all(jax.tree.map(lambda a, b: bool(np.all(a == b)), state.actor,
                                                         init_fn(learner)(jax.random.PRNGKey(10_000)).actor))
     rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
@@ -287,6 +288,8 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
     assert len(res["runs"]) == 2 and by_mode["online"]["episodes"] == first["runs"][0]["episodes"]
     assert by_mode["offline"]["pool_episodes"] == 4 and by_mode["offline"]["pool_algos"] == ["reil", "hg-dagger"]
     assert len(by_mode["offline"]["episodes"]) == 1 and res["meta"]["pool_algos"] == ["reil", "hg-dagger"]
+    curve = by_mode["offline"]["train_curve"]  # losses and Q over the offline updates, up to the last:
+    assert curve[-1]["updates"] == 2 and {"values/q", "losses/critic"} <= set(curve[-1])  # ceil(4 / 2) x 1 pass
     assert not (offline / nav.RUNS_DIR).exists()
     with pytest.raises(UserError, match="no online run reil-only-bc-s0"):
         nav.run(args("--mode", "offline", "--algos", "reil,reil-only-bc", "--out", str(tmp_path / "x"),

@@ -16,7 +16,8 @@ Offline mode (paper: "offline runs train on all online data"): for each seed, ev
 algorithm first runs the online protocol; all their episodes are pooled; then a fresh learner
 per algorithm trains `--offline-epochs` passes over the pool and is evaluated for
 `--eval-episodes` episodes with the supervisor watching. Both the online and offline rows go
-to the table.
+to the table. An offline run's entry also keeps `train_curve`: updates, seconds, losses and Q
+at each tenth of its training (also logged as it goes).
 
 Nothing is lost when a long run stops: the two files are rewritten (atomically) after every
 episode, the run in progress marked `"complete": false` and named in the table, and every online
@@ -222,15 +223,17 @@ def run(args) -> dict:
         if args.mode == "offline":
             pool = merge_memories([online[a].memory for a in pool_algos])
             for algo in algos:
+                progress = _tenths(log, f"[{algo} seed {seed}] offline")
                 learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings,
-                                                        progress=_tenths(log, f"[{algo} seed {seed}] offline"))
+                                                        progress=progress)
                 t_eval = time.perf_counter()
                 rows = evaluate(learner, state, tasks, args.eval_episodes, seed, settings,
                                 demos=online[algo].demos)
                 log(f"[{algo} seed {seed}] offline: trained {train_s:.1f}s on {int(pool.size)} episodes, "
                     f"eval {summarize(rows)['episode_length']['mean']:.1f} steps/ep")
                 runs.append(_run_entry(algo, seed, "offline", tasks, rows, time.perf_counter() - t_eval,
-                                       train_wall_s=train_s, pool_episodes=int(pool.size), pool_algos=pool_algos))
+                                       train_wall_s=train_s, pool_episodes=int(pool.size), pool_algos=pool_algos,
+                                       train_curve=progress.curve))
                 checkpoint()
     meta["complete"] = True
     meta["wall_s"] = earlier_s + time.perf_counter() - t0
@@ -241,15 +244,19 @@ RUNS_DIR = "runs"
 
 
 def _tenths(log, prefix: str):
-    """A `train_offline` progress callback that logs each tenth of the updates, with a time estimate."""
-    t0, logged = time.perf_counter(), [0]
+    """A `train_offline` progress callback that logs each tenth of the updates with a time
+    estimate and the losses and Q, and keeps those as the run's training curve (`.curve`)."""
+    t0, curve = time.perf_counter(), []
 
-    def report(done: int, total: int) -> None:
-        tenth = 10 * done // total
-        if tenth > logged[0]:
-            logged[0] = tenth
+    def report(done: int, total: int, metrics: dict) -> None:
+        last = 10 * curve[-1]["updates"] // total if curve else 0
+        if 10 * done // total > last:  # a new tenth reached
             elapsed = time.perf_counter() - t0
-            log(f"{prefix}: {done}/{total} updates, {elapsed:.0f}s, about {elapsed * (total - done) / done:.0f}s left")
+            curve.append({"updates": done, "wall_s": round(elapsed, 1), **{k: _r(v) for k, v in metrics.items()}})
+            shown = " ".join(f"{k.split('/')[-1]} {v:.3g}" for k, v in metrics.items())
+            log(f"{prefix}: {done}/{total} updates, {elapsed:.0f}s, about {elapsed * (total - done) / done:.0f}s left"
+                f" | {shown}")
+    report.curve = curve
     return report
 
 

@@ -203,7 +203,7 @@ def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epoc
     for rec, success in episodes:
         memory = sequence_memory_add(memory, pack_sequence(demo, rec, settings.seq_len))
         demo = next_demo(settings, demo, rec, success)
-    def shown(done, total):
+    def shown(done, total, metrics):
         print(f"\rupdates {done}/{total}", end="" if done < total else "\n", flush=True)
     learner, state, wall_s = nav_train_offline(algo, memory, epochs, seed, settings,
                                                progress=shown if progress else None)

@@ -426,11 +426,13 @@ def merge_memories(memories: Sequence[SequenceMemory]) -> SequenceMemory:
 
 
 def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
-                  settings: NavSettings | None = None, progress: Callable[[int, int], None] | None = None):
+                  settings: NavSettings | None = None,
+                  progress: Callable[[int, int, dict], None] | None = None):
     """A fresh learner trained for `epochs` passes over `memory` (one pass: `ceil(N / batch)`
     minibatches, the online schedule's epoch). Returns `(learner, state, wall_s)`.
-    `progress(done, total)` is called after every compiled chunk, in learner updates (whole
-    chunks: `total` is the requested count rounded up)."""
+    `progress(done, total, metrics)` is called after every compiled chunk: updates done and in
+    all (whole chunks: the requested count rounded up), and the losses and Q of the chunk's
+    last block as floats."""
     settings = settings or NavSettings()
     learner = make_learner(algo, settings)
     state = init_fn(learner)(jax.random.PRNGKey(10_000 + seed))
@@ -441,10 +443,9 @@ def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(20_000 + seed)
     for i, k in enumerate(jax.random.split(key, n_chunks) if n_chunks else ()):
-        state, _ = learner.train_chunk(state, memory, k)
-        if progress is not None:
-            jax.block_until_ready(state.actor)  # report finished work, not queued work
-            progress((i + 1) * per_chunk, n_chunks * per_chunk)
+        state, metrics = learner.train_chunk(state, memory, k)
+        if progress is not None:  # floats: reports finished work, not queued work
+            progress((i + 1) * per_chunk, n_chunks * per_chunk, {m: float(v) for m, v in metrics.items()})
     jax.block_until_ready(state.actor)
     return learner, state, time.perf_counter() - t0
 
