@@ -223,9 +223,9 @@ def run(args) -> dict:
         if args.mode == "offline":
             pool = merge_memories([online[a].memory for a in pool_algos])
             for algo in algos:
-                progress = _tenths(log, f"[{algo} seed {seed}] offline")
+                curve = _tenths(log, f"[{algo} seed {seed}] offline")
                 learner, state, train_s = train_offline(algo, pool, args.offline_epochs, seed, settings,
-                                                        progress=progress)
+                                                        progress=curve)
                 t_eval = time.perf_counter()
                 rows = evaluate(learner, state, tasks, args.eval_episodes, seed, settings,
                                 demos=online[algo].demos)
@@ -233,7 +233,7 @@ def run(args) -> dict:
                     f"eval {summarize(rows)['episode_length']['mean']:.1f} steps/ep")
                 runs.append(_run_entry(algo, seed, "offline", tasks, rows, time.perf_counter() - t_eval,
                                        train_wall_s=train_s, pool_episodes=int(pool.size), pool_algos=pool_algos,
-                                       train_curve=progress.curve))
+                                       train_curve=curve.curve))
                 checkpoint()
     meta["complete"] = True
     meta["wall_s"] = earlier_s + time.perf_counter() - t0
