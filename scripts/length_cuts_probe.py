@@ -9,17 +9,25 @@ Prints one JSON line per (algorithm, fill, buckets).
 
 `first_call_s` includes compiling the chunk for the cut length; `block_s` is the mean of
 `--repeats` later chunks (one block each, `chunk_blocks=1`), after `block_until_ready`.
+
+With `--memory-from RUN_DIR` (a finished run kept by `reil bench nav`) the memory is that run's
+real one, so the cuts follow its real episode lengths: the same `--repeats` chunk keys go to
+both learners in turn (so both see the same machine load), and the JSON line gives the mean
+block time of each, the cut lengths drawn, and the seconds spent compiling them:
+
+    python scripts/length_cuts_probe.py --memory-from /work/nav-runs/oa-reil/runs/reil-s0 --repeats 40
 """
 import argparse
 import dataclasses
 import json
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
 from reil.algorithms.sequence import sequence_memory_init
-from reil.interaction.nav_online import OBS_SHAPE, NavSettings, init_fn, make_learner
+from reil.interaction.nav_online import OBS_SHAPE, NavSettings, init_fn, make_learner, run_online
 
 CPU_SIZES = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, epochs_per_episode=10,
                  chunk_blocks=1, length_buckets=1)
@@ -31,7 +39,10 @@ def main() -> None:
     p.add_argument("--fill", default="53,91", help="frames each stored sequence fills (demo + episode + 1)")
     p.add_argument("--buckets", type=int, default=8)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--memory-from", type=Path, help="a finished run directory kept by reil bench nav")
     args = p.parse_args()
+    if args.memory_from:
+        return from_run(args.memory_from, args.buckets, args.repeats)
     settings = NavSettings(**CPU_SIZES)
     slots = settings.seq_len
     for algo in args.algos.split(","):
@@ -57,6 +68,46 @@ def main() -> None:
                                   if learner.length_buckets > 1 else slots,
                                   "first_call_s": round(first, 1),
                                   "block_s": round((time.perf_counter() - t0) / args.repeats, 3)}), flush=True)
+
+
+def from_run(run_dir: Path, buckets: int, repeats: int) -> None:
+    run = json.loads((run_dir / "run.json").read_text())
+    settings = NavSettings(**run["nav"]["settings"])
+    kept = run_online(run["algo"], run["task"].split(","), run["nav"]["episodes"], run["seed"], settings,
+                      run_dir=run_dir)
+    if kept.restored < run["nav"]["episodes"]:
+        raise SystemExit(f"{run_dir} is not finished ({kept.restored} of {run['nav']['episodes']} episodes)")
+    memory = kept.memory
+    whole = dataclasses.replace(kept.learner, length_buckets=1)
+    cut = dataclasses.replace(kept.learner, length_buckets=buckets)
+    slots = int(memory.data.f_demo.shape[1])
+    times = {1: [], buckets: []}
+    compile_s, cuts = 0.0, []
+    st = {1: kept.state, buckets: kept.state}
+    # compile the whole-slot chunk once, outside the timing
+    jax.block_until_ready(whole.train_chunk(kept.state, memory, jax.random.PRNGKey(0))[0].actor)
+    for i in range(repeats):
+        k = jax.random.PRNGKey(1000 + i)
+        for learner in (whole, cut):
+            n = learner.length_buckets
+            new = False
+            if n > 1:
+                c = learner.plan_chunk(memory, k)[1]
+                new = c not in cuts
+                cuts.append(c)
+            t0 = time.perf_counter()
+            st[n], _ = learner.train_chunk(st[n], memory, k)
+            jax.block_until_ready(st[n].actor)
+            if new:  # this call compiled its cut length: counted as compile time (one block included)
+                compile_s += time.perf_counter() - t0
+            else:
+                times[n].append(time.perf_counter() - t0)
+    print(json.dumps({"run_dir": str(run_dir), "algo": run["algo"], "task": run["task"], "episodes": int(memory.size),
+                      "slots": slots, "length_buckets": buckets, "repeats": repeats,
+                      "block_s_whole": round(sum(times[1]) / len(times[1]), 3),
+                      "block_s_cut": round(sum(times[buckets]) / max(len(times[buckets]), 1), 3),
+                      "cuts_drawn": {c: cuts.count(c) for c in sorted(set(cuts))},
+                      "compile_s_cut": round(compile_s, 1)}), flush=True)
 
 
 if __name__ == "__main__":
