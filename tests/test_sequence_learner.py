@@ -208,7 +208,7 @@ def test_updates_over_minibatches_cut_after_their_longest_sequence_equal_the_unc
 def test_demonstration_lets_the_model_imitate_what_the_task_wants():
     config = make_config("hg-dagger", "nav", batch_size=16, actor_lr=3e-3, actor_weight_decay=0.0)
     lrn = SequenceLearner(config, obs_shape=(2,), act_dim=1, low=(-1.0,), high=(1.0,), latent=16, tc_length=4,
-                          tc_filters=8, chunk_blocks=60)
+                          tc_filters=8, chunk_blocks=10)  # small chunks: the unrolled chunk compiles fast
     errors = {}
     for with_demo in (True, False):
         rng = np.random.default_rng(0)
@@ -216,7 +216,7 @@ def test_demonstration_lets_the_model_imitate_what_the_task_wants():
         mem = sequence_memory_init(64, 12, (2,), 1)
         mem = mem._replace(data=train, size=jnp.asarray(64, jnp.int32))
         st = jax.jit(lrn.init)(jax.random.PRNGKey(0))
-        for k in jax.random.split(jax.random.PRNGKey(1), 5):
+        for k in jax.random.split(jax.random.PRNGKey(1), 30):  # 300 updates
             st, _ = lrn.train_chunk(st, mem, k)
         test, _ = two_way_task(rng, 64, with_demo)
         a, _ = lrn.pi(st.actor, model_inputs(test, False))
