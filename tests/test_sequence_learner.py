@@ -190,6 +190,7 @@ def test_updates_over_minibatches_cut_after_their_longest_sequence_equal_the_unc
     key = jax.random.PRNGKey(2)
     for grad_of in (lambda b: jax.grad(lrn.critic_loss, has_aux=True)(st.critic, st, b, key),
                     lambda b: jax.grad(lrn.actor_loss, has_aux=True)(st.actor, st.critic, b, True)):
+        grad_of = jax.jit(grad_of)  # compiled: faster than op-by-op dispatch of this model
         (g_whole, m_whole), (g_cut, m_cut) = grad_of(batch), grad_of(cut_sequences(batch, 12))
         for x, y in zip(jax.tree.leaves(g_whole), jax.tree.leaves(g_cut)):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-7)
