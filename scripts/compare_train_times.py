@@ -14,12 +14,14 @@ import argparse
 import json
 from pathlib import Path
 
+from reil.data.rundir import RunDir, RunDirError
+
 
 def rows(run_dir: Path) -> list[dict]:
-    path = run_dir / "metrics.jsonl"
-    if not path.exists():
-        raise SystemExit(f"{run_dir}: no metrics.jsonl (not a run directory kept by reil bench nav)")
-    return [json.loads(line)["row"] for line in path.read_text().splitlines() if line.strip()]
+    try:
+        return [m["row"] for m in RunDir.open(run_dir).read_metrics()]
+    except (RunDirError, KeyError) as e:
+        raise SystemExit(f"{run_dir}: not a run directory kept by reil bench nav ({e})") from None
 
 
 def main() -> None:
@@ -34,10 +36,10 @@ def main() -> None:
         raise SystemExit("no episode finished in both runs")
 
     def settings(d):
-        return json.loads((d / "run.json").read_text())["nav"]["settings"]
+        return RunDir.open(d).run["nav"]["settings"]
 
-    def total(rs, lo, hi):
-        return round(sum(r["train_wall_s"] for r in rs[lo:hi]), 1)
+    def total(rs, lo, hi):  # only episodes both runs finished: never past n
+        return round(sum(r["train_wall_s"] for r in rs[lo:min(hi, n)]), 1)
     blocks = [{"episodes": [lo, min(lo + args.block, n) - 1], "a_train_s": total(a, lo, lo + args.block),
                "b_train_s": total(b, lo, lo + args.block)} for lo in range(0, n, args.block)]
     print(json.dumps({"a": str(args.a), "b": str(args.b), "a_settings": settings(args.a),

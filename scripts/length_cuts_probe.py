@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from reil.algorithms.sequence import sequence_memory_init
+from reil.data.rundir import RunDir
 from reil.interaction.nav_online import OBS_SHAPE, NavSettings, init_fn, make_learner, run_online
 
 CPU_SIZES = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, epochs_per_episode=10,
@@ -71,7 +72,7 @@ def main() -> None:
 
 
 def from_run(run_dir: Path, buckets: int, repeats: int) -> None:
-    run = json.loads((run_dir / "run.json").read_text())
+    run = RunDir.open(run_dir).run
     settings = NavSettings(**run["nav"]["settings"])
     kept = run_online(run["algo"], run["task"].split(","), run["nav"]["episodes"], run["seed"], settings,
                       run_dir=run_dir)

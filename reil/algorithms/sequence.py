@@ -407,9 +407,13 @@ class SequenceLearner:
             state, metrics = self._block(state, [(batch(i), kn) for i, kn in critic], batch(actor_idx))
         return state, metrics
 
+    @property
+    def updates_per_chunk(self) -> int:
+        return self.chunk_blocks * self.updates_per_block
+
     def n_chunks(self, n_updates: int) -> int:
         """Chunks that cover `n_updates` learner updates (rounded up to whole chunks)."""
-        return math.ceil(max(n_updates, 0) / (self.chunk_blocks * self.updates_per_block))
+        return math.ceil(max(n_updates, 0) / self.updates_per_chunk)
 
     def train_epochs(self, state: LearnerState, memory: SequenceMemory, key, n_episodes: int):
         """The between-episode schedule of SPEC 4: `epoch_updates(n_episodes)` updates, in chunks."""

@@ -180,7 +180,7 @@ def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epoc
 
     from reil.algorithms.sequence import pack_sequence, sequence_memory_add
     from reil.data.dataset import DatasetError
-    from reil.interaction.nav_online import OBS_SHAPE, next_demo, train_offline as nav_train_offline
+    from reil.interaction.nav_online import OBS_SHAPE, next_demo, offline_updates, train_offline as nav_train_offline
     from reil.interaction.train import default_run_dir
     from reil.teleop.nav import NavLearning, new_nav_run
 
@@ -211,9 +211,7 @@ def train_offline_nav(dataset, tr, algo: str, seed: int, run_dir, settings, epoc
         rd.close()
         raise UserError(f"a loss became NaN/inf during {epochs} offline epochs; no checkpoint written")
     nav.state, nav.memory, nav.demo = state, memory, demo
-    # nav_online.train_offline runs whole compiled chunks: epochs x ceil(N / batch) rounded up
-    updates = learner.n_chunks(epochs * math.ceil(len(episodes) / learner.config.batch_size)) \
-        * learner.chunk_blocks * learner.updates_per_block
+    updates = offline_updates(learner, len(episodes), epochs)
     counters = {"episodes": len(episodes), "env_steps": len(tr), "supervised_steps": int(tr.f_demo.sum()),
                 "wall_time_s": wall_s, "success": False, "pretrain_steps": 0, "demo_len": nav.demo_len(),
                 "offline_epochs": int(epochs), "offline_updates": int(updates)}

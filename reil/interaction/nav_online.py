@@ -375,7 +375,7 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
             demos[t] = expert_demo(t, envs[t], sup, seed=10_000 * (seed + 1) + i, max_steps=settings.max_steps)
     run = NavRun(algo, tasks, seed, settings, episodes=rows, learner=learner, demos=demos,
                  wall_s=counters["wall_time_s"], restored=len(rows))
-    n_before, wall_before, t_run = len(rows), counters["wall_time_s"], time.perf_counter()
+    n_before, wall_before, t_run = run.restored, counters["wall_time_s"], time.perf_counter()
     try:
         for i in range(n_before, n_episodes):
             task = tasks[i % len(tasks)]
@@ -425,6 +425,12 @@ def merge_memories(memories: Sequence[SequenceMemory]) -> SequenceMemory:
     return SequenceMemory(data, jnp.asarray(n, jnp.int32), jnp.asarray(0, jnp.int32))
 
 
+def offline_updates(learner: SequenceLearner, n_episodes: int, epochs: int) -> int:
+    """Updates `train_offline` runs: `epochs` passes of `ceil(n_episodes / batch)` minibatches,
+    rounded up to whole compiled chunks."""
+    return learner.n_chunks(epochs * math.ceil(n_episodes / learner.config.batch_size)) * learner.updates_per_chunk
+
+
 def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
                   settings: NavSettings | None = None,
                   progress: Callable[[int, int, dict], None] | None = None):
@@ -436,10 +442,8 @@ def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
     settings = settings or NavSettings()
     learner = make_learner(algo, settings)
     state = init_fn(learner)(jax.random.PRNGKey(10_000 + seed))
-    n = int(memory.size)
-    updates = epochs * math.ceil(n / learner.config.batch_size)
-    n_chunks = learner.n_chunks(updates)
-    per_chunk = learner.chunk_blocks * learner.updates_per_block
+    n_chunks = learner.n_chunks(offline_updates(learner, int(memory.size), epochs))
+    per_chunk = learner.updates_per_chunk
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(20_000 + seed)
     for i, k in enumerate(jax.random.split(key, n_chunks) if n_chunks else ()):
