@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from reil.metrics import nav
+from reil.metrics.stats import welch_t_test
 
 
 def test_angular_acceleration_counts_the_first_step_from_rest():
@@ -73,8 +74,23 @@ def test_summarize_runs_weights_each_run_equally():
 def test_welch_t_test_matches_the_unequal_variance_formula():
     a = np.array([35.1, 36.0, 34.8, 35.6, 35.9])
     b = np.array([40.2, 38.1, 43.0, 41.7])
-    out = nav.welch_t_test(a, b)
+    out = welch_t_test(a, b)
     va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
     t = (a.mean() - b.mean()) / math.sqrt(va + vb)
     assert out["t"] == pytest.approx(t)
     assert 0.0 < out["p"] < 0.05
+
+
+def test_welch_t_test_with_a_constant_sample_is_defined_and_quiet():
+    import warnings
+
+    timeouts = [75.0] * 20  # e.g. every offline episode timing out
+    other = [56.0, 61.0, 49.0, 58.0, 60.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's precision-loss warning would fail the test
+        out = welch_t_test(other, timeouts)
+    t = (np.mean(other) - 75.0) / math.sqrt(np.var(other, ddof=1) / len(other))
+    assert out["t"] == pytest.approx(t)
+    assert 0.0 < out["p"] < 0.01
+    assert welch_t_test([3.0, 3.0], [3.0, 3.0]) == {"t": None, "p": None}  # both constant: undefined
+    assert welch_t_test([1.0, float("nan")], [2.0, 3.0]) == {"t": None, "p": None}  # one value left

@@ -390,6 +390,14 @@ def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplica
 
     with pytest.raises(ValueError, match="appears twice"):
         nav.merge([tmp_path / "reil", tmp_path / "both"], tmp_path / "x", figures=False)
+    faster = json.loads((tmp_path / "hg-dagger" / nav.RESULTS_FILE).read_text())
+    faster["meta"]["settings"]["length_buckets"] = 8  # a speed knob only: still one protocol
+    (tmp_path / "faster").mkdir()
+    (tmp_path / "faster" / nav.RESULTS_FILE).write_text(json.dumps(faster))
+    mixed = nav.merge([tmp_path / "reil", tmp_path / "faster"], tmp_path / "mixed", figures=False)
+    assert [m["speed_settings"] for m in mixed["meta"]["merged_from"]] == [{"length_buckets": 1},
+                                                                          {"length_buckets": 8}]
+    assert mixed["runs"] == res["runs"]
     other = json.loads((tmp_path / "reil" / nav.RESULTS_FILE).read_text())
     other["meta"]["settings"]["latent"] = 99
     other["runs"][0]["algo"] = "reil-only-bc"

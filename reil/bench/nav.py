@@ -319,7 +319,11 @@ MERGE_KEYS = ("task", "mode", "episodes", "offline_epochs", "eval_episodes", "po
 def merge(dirs, out: Path, figures: bool = True) -> dict:
     """Combine the runs of several `results.json` (e.g. one algorithm per core) into one table in
     `out`. Refuses sources whose protocol differs (`MERGE_KEYS`) or that hold the same
-    (mode, algorithm, seed) twice; incomplete runs stay marked as such."""
+    (mode, algorithm, seed) twice; incomplete runs stay marked as such. Sources may differ in the
+    settings that only change speed (`NavSettings.SPEED_ONLY`): `meta.settings` is the first
+    source's, and `merged_from` keeps each source's values of those."""
+    from reil.interaction.nav_online import NavSettings
+
     sources = []
     for d in dirs:
         path = Path(d) / RESULTS_FILE
@@ -331,7 +335,7 @@ def merge(dirs, out: Path, figures: bool = True) -> dict:
             raise ValueError(f"--merge: {path} is not valid JSON ({e})") from None
     first = sources[0]["meta"]
     for d, src in zip(dirs[1:], sources[1:]):
-        diff = [k for k in MERGE_KEYS if src["meta"].get(k) != first.get(k)]
+        diff = [k for k in MERGE_KEYS if _protocol(src["meta"], k) != _protocol(first, k)]
         if diff:
             raise ValueError(f"--merge: {d} differs from {dirs[0]} in {', '.join(diff)}; only runs of one "
                              "protocol make one table")
@@ -353,9 +357,24 @@ def merge(dirs, out: Path, figures: bool = True) -> dict:
         # the sources ran side by side, so the table's time is the sum of their single-process times
         "wall_s": sum(src["meta"]["wall_s"] for src in sources),
         "merged_from": [{"dir": str(d), "command": src["meta"].get("command"), "wall_s": src["meta"]["wall_s"],
-                         "complete": src["meta"].get("complete", True)} for d, src in zip(dirs, sources)],
+                         "complete": src["meta"].get("complete", True),
+                         "speed_settings": {k: (src["meta"].get("settings") or {}).get(k)
+                                            for k in NavSettings.SPEED_ONLY}}
+                        for d, src in zip(dirs, sources)],
     })
     return write_results(runs, meta, out, figures=figures)
+
+
+def _protocol(meta: dict, key: str):
+    """`meta[key]` as far as it decides the results: settings without the `SPEED_ONLY` ones
+    (those only change how fast a run trains, so runs that differ in them still make one table;
+    each source's values are kept in `merged_from`)."""
+    from reil.interaction.nav_online import NavSettings
+
+    v = meta.get(key)
+    if key == "settings" and isinstance(v, dict):
+        return {k: x for k, x in v.items() if k not in NavSettings.SPEED_ONLY}
+    return v
 
 
 def _run_entry(algo, seed, mode, tasks, rows, wall_s, complete=True, **extra) -> dict:
@@ -399,7 +418,7 @@ def summaries(runs: list[dict]) -> dict:
 
 def t_tests(runs: list[dict]) -> list[dict]:
     """Welch t-tests between every algorithm pair of a mode, per metric, over the pooled episodes."""
-    from reil.metrics.nav import welch_t_test
+    from reil.metrics.stats import welch_t_test
 
     out = []
     for mode in dict.fromkeys(r["mode"] for r in runs):
@@ -410,12 +429,9 @@ def t_tests(runs: list[dict]) -> list[dict]:
                 xb = [e[m] for r in runs if r["mode"] == mode and r["algo"] == b for e in r["episodes"]]
                 na = int(np.sum(~np.isnan(np.asarray(xa, float))))
                 nb = int(np.sum(~np.isnan(np.asarray(xb, float))))
-                t = p = None
-                if na >= 2 and nb >= 2:
-                    with np.errstate(all="ignore"):
-                        res = welch_t_test(xa, xb)
-                    # p to 4 significant digits, not 4 decimals: a small p prints as 1.93e-15, not 0
-                    t, p = _r(res["t"]), (float(f"{res['p']:.4g}") if math.isfinite(res["p"]) else None)
+                res = welch_t_test(xa, xb)
+                # p to 4 significant digits, not 4 decimals: a small p prints as 1.93e-15, not 0
+                t, p = _r(res["t"]), (None if res["p"] is None else float(f"{res['p']:.4g}"))
                 out.append({"mode": mode, "a": a, "b": b, "metric": m, "n_a": na, "n_b": nb, "t": t, "p": p})
     return out
 

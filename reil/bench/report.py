@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import warnings
 from pathlib import Path
 
@@ -82,17 +81,13 @@ def summary(runs: list[dict]) -> dict:
 def welch_tests(runs: list[dict]) -> list[dict]:
     """Welch's t-test (unequal variances) between every pair of algorithms on the supervised
     steps of their successful runs; `None` where a side has fewer than two successes."""
-    from scipy import stats
+    from reil.metrics.stats import welch_t_test
 
     algos = _algos(runs)
     sup = {a: [r["supervised_steps"] for r in runs if r["algo"] == a and r["success"]] for a in algos}
     out = []
     for a, b in itertools.combinations(algos, 2):
-        t = p = None
-        if len(sup[a]) >= 2 and len(sup[b]) >= 2:
-            res = stats.ttest_ind(sup[a], sup[b], equal_var=False)
-            t, p = _finite(res.statistic), _finite(res.pvalue)
-        out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), "t": t, "p": p})
+        out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), **welch_t_test(sup[a], sup[b])})
     return out
 
 
@@ -204,11 +199,6 @@ def read_results(out: Path) -> dict | None:
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path} is not a results file of `reil bench cartpole` ({type(e).__name__}: {e})") from e
     return res
-
-
-def _finite(v) -> float | None:
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 def _round(v, nd: int = 3):

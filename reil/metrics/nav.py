@@ -15,8 +15,7 @@ Per episode (arrays over its T steps, t = 0..T-1):
 
 Aggregation: `summarize` gives mean and sample std (ddof=1; NaN for a single value, NaN values
 skipped) of each per-episode metric over a run's episodes; `summarize_runs` does the same over
-the runs' per-run means. `welch_t_test` is the paper's two-tailed test between two methods
-(unequal variances).
+the runs' per-run means. The t-test between two methods lives in `reil.metrics.stats`.
 """
 from __future__ import annotations
 
@@ -96,13 +95,3 @@ def summarize_runs(runs: Sequence[Sequence[Mapping[str, float]]]) -> dict[str, d
     """Across runs: mean and std of the per-run means (each run weighted equally)."""
     per_run = [{k: v["mean"] for k, v in summarize(r).items()} for r in runs]
     return summarize(per_run)
-
-
-def welch_t_test(a: Sequence[float], b: Sequence[float]) -> dict[str, float]:
-    """Two-tailed Welch t-test (unequal variances) between two samples; NaNs dropped."""
-    from scipy import stats
-
-    x = np.asarray(a, dtype=np.float64)
-    y = np.asarray(b, dtype=np.float64)
-    res = stats.ttest_ind(x[~np.isnan(x)], y[~np.isnan(y)], equal_var=False)
-    return {"t": float(res.statistic), "p": float(res.pvalue)}

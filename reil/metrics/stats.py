@@ -1,0 +1,29 @@
+"""The paper's significance test, one home for both tables (CartPole and navigation)."""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Sequence
+
+import numpy as np
+
+
+def welch_t_test(a: Sequence[float], b: Sequence[float]) -> dict[str, float | None]:
+    """Two-tailed Welch t-test (unequal variances) between two samples, NaNs dropped.
+
+    `t` and `p` are None where the test is undefined: fewer than two values in a sample, or both
+    samples constant. One constant sample is fine (its variance is exactly 0; for example every
+    offline episode timing out at 75 steps), so scipy's "catastrophic cancellation" warning,
+    which it raises for any nearly identical data, is silenced in that case only."""
+    from scipy import stats
+
+    x = np.asarray(a, dtype=np.float64)
+    y = np.asarray(b, dtype=np.float64)
+    x, y = x[~np.isnan(x)], y[~np.isnan(y)]
+    if len(x) < 2 or len(y) < 2:
+        return {"t": None, "p": None}
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        if np.ptp(x) == 0 or np.ptp(y) == 0:
+            warnings.filterwarnings("ignore", message="Precision loss occurred", category=RuntimeWarning)
+        res = stats.ttest_ind(x, y, equal_var=False)
+    return {k: (float(v) if math.isfinite(float(v)) else None) for k, v in (("t", res.statistic), ("p", res.pvalue))}
