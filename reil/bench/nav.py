@@ -372,9 +372,7 @@ def _protocol(meta: dict, key: str):
     from reil.interaction.nav_online import NavSettings
 
     v = meta.get(key)
-    if key == "settings" and isinstance(v, dict):
-        return {k: x for k, x in v.items() if k not in NavSettings.SPEED_ONLY}
-    return v
+    return NavSettings.protocol(v) if key == "settings" and isinstance(v, dict) else v
 
 
 def _run_entry(algo, seed, mode, tasks, rows, wall_s, complete=True, **extra) -> dict:

@@ -90,15 +90,22 @@ class NavSettings:
     """Updates compute over their minibatch cut after its longest sequence, rounded up to one of
     this many lengths (`SequenceLearner.length_buckets`; 1: the whole 151-frame slots). The same
     maths on fewer frames, but each cut length compiles once, and a minibatch is cut only as far
-    as its longest sequence: over a 20-episode TH run 8 lengths were slower than 1 (528 s against
-    463 s, docs/snail.md), so it stays opt-in until a full run shows a gain."""
+    as its longest sequence. On a finished 100-episode TH memory 8 lengths take 0.69 of the time
+    per block, after 108 s of compiling; on OA every draw needs all 151 frames. It stays opt-in:
+    the cuts change rounding, so the default keeps committed results reproducible (docs/snail.md)."""
     demo: str = "last-success"
     max_steps: int = MAX_STEPS
 
     SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets",)
     """Settings that change how fast updates run, not the protocol, so a run may be continued with
-    other values (`online_run_dir`). length_buckets only skips padding. Not chunk_blocks: the
-    number of chunks sets how the PRNG key is split, so it changes which minibatches are drawn."""
+    other values (`online_run_dir`) and merged into one table (`reil bench nav --merge`).
+    length_buckets only skips padding. Not chunk_blocks: the number of chunks sets how the PRNG
+    key is split, so it changes which minibatches are drawn."""
+
+    @classmethod
+    def protocol(cls, settings: dict) -> dict:
+        """A settings dict (`to_dict`) without the `SPEED_ONLY` ones: what decides which run it is."""
+        return {k: v for k, v in settings.items() if k not in cls.SPEED_ONLY}
 
     def __post_init__(self):
         if self.demo not in DEMO_CHOICES:
@@ -332,8 +339,7 @@ def online_run_dir(path, algo: str, tasks: Sequence[str], seed: int, n_episodes:
     rd = RunDir.open(path)
     want, have = json.loads(json.dumps(spec)), json.loads(json.dumps(rd.run))  # as it reads back
     for run in (want, have):  # speed knobs change how fast a run goes, not which run it is
-        for k in NavSettings.SPEED_ONLY:
-            run["nav"]["settings"].pop(k, None)
+        run["nav"]["settings"] = NavSettings.protocol(run["nav"]["settings"])
     diff = [k for k in want if have.get(k) != want[k]]
     if diff:
         raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); "
