@@ -8,15 +8,19 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # CI must stay under 20 minutes, and much of the suite's time is XLA compiling the same programs
-# again: every `reil ...` subprocess and every fresh learner compiles its update anew. One
-# persistent compilation cache per test run (per xdist worker, inherited by the subprocesses)
-# compiles each program once. Measured on the 2-core machine, back to back on 2026-12-14:
-# test_cli, test_runs, test_offline and test_nav_protocol took 388 s without it, 313 s with it.
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    _cache = tempfile.mkdtemp(prefix="reil-tests-jax-cache-")
-    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                      JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+# again: every `reil ...` subprocess and every fresh learner compiles its update anew. A
+# persistent compilation cache for the test run (inherited by every subprocess) compiles each
+# program once. Each xdist worker gets its own: JAX writes an entry in place, and a `reil`
+# subprocess that read one still being written would print a warning that the one-line-error
+# tests count. Measured on the 2-core machine, back to back on 2026-12-14: test_cli, test_runs,
+# test_offline and test_nav_protocol took 388 s without the cache, 313 s with it.
+if "REIL_TESTS_JAX_CACHE" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["REIL_TESTS_JAX_CACHE"] = tempfile.mkdtemp(prefix="reil-tests-jax-cache-")  # the workers inherit it
+    atexit.register(shutil.rmtree, os.environ["REIL_TESTS_JAX_CACHE"], ignore_errors=True)
+if "REIL_TESTS_JAX_CACHE" in os.environ:  # else the user's own cache, left alone
+    os.environ.update(JAX_COMPILATION_CACHE_DIR=os.path.join(os.environ["REIL_TESTS_JAX_CACHE"],
+                                                             os.environ.get("PYTEST_XDIST_WORKER", "serial")),
+                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
 
 # Under pytest-xdist (scripts/test.sh runs two workers), each worker's XLA would start a thread
 # pool as wide as the machine, and the two pools contend for the same cores: the whole suite took
