@@ -7,5 +7,5 @@ python3 -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 python3 -m pip install -q -e ".[test]"
 export SDL_VIDEODRIVER=dummy SDL_AUDIODRIVER=dummy MUJOCO_GL=egl
 # two workers at most (on 2 cores more only contend), handing out tests as workers free up;
-# `bash scripts/test.sh -p no:xdist` runs serially
+# `bash scripts/test.sh -n 0` runs serially (a later -n wins)
 python3 -m pytest -q -n auto --maxprocesses 2 --dist worksteal "$@"
