@@ -22,10 +22,9 @@ if "REIL_TESTS_JAX_CACHE" in os.environ:  # else the user's own cache, left alon
                                                              os.environ.get("PYTEST_XDIST_WORKER", "serial")),
                       JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
 
-# Under pytest-xdist (scripts/test.sh runs two workers), each worker's XLA would start a thread
-# pool as wide as the machine, and the two pools contend for the same cores: the whole suite took
-# 919 s on two workers with them (1,629 s of CPU time) and 776 s with one XLA thread per worker
-# (1,407 s), against 928 s serially the same day.
+# Under pytest-xdist (scripts/test.sh runs two workers), each worker's XLA would split its kernels
+# over a thread pool as wide as the machine, and the two pools contend for the same cores: the
+# whole suite (no cache) took 919 s on two workers with Eigen's threads (1,629 s of CPU time) and
+# 776 s without them (1,407 s); serially, with the cache, 928 s the same day.
 if os.environ.get("PYTEST_XDIST_WORKER"):
-    os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), "--xla_cpu_multi_thread_eigen=false",
-                                                     "intra_op_parallelism_threads=1"]))
+    os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), "--xla_cpu_multi_thread_eigen=false"]))
