@@ -14,16 +14,18 @@ from reil.bench import cartpole as bench
 from reil.bench import report
 from reil.interaction.online import OnlineLearner
 from reil.interaction.train import make_learner, new_run, train
+from reil.supervisors.cartpole import DGoodSupervisor, in_d_good, make_d_good
 
 
-def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None):
+def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None, d_good=None):
     """`reil train cartpole` for one seed: metrics rows and the checkpointed (state, memory)."""
     import gymnasium as gym
 
     from reil.algorithms.config import make_config
 
     rd = new_run("cartpole", "reil", seed, tmp_path / f"s{seed}-{stop_after_episodes}", overrides, budget)
-    train(rd, progress=False, stop_after_episodes=stop_after_episodes)
+    supervisor = DGoodSupervisor(d_good=d_good) if d_good is not None else None
+    train(rd, progress=False, stop_after_episodes=stop_after_episodes, supervisor=supervisor)
     learner = make_learner(make_config("reil", "cartpole", **overrides), gym.make("reil/ContinuousCartPole-v0"))
     fresh = OnlineLearner(learner, seed)
     (state, buffer), counters = rd.load_checkpoint((fresh.state, fresh.buffer))
@@ -56,11 +58,18 @@ def assert_same_rows(vec_buffer, loop_buffer, n):
     assert int(vec_buffer.size) == int(loop_buffer.size) == n
 
 
-def test_vectorised_rollout_equals_single_run_without_learning(tmp_path):
+@pytest.mark.parametrize("rule", [("spec", 1.0), ("paper", 0.5)], ids=["spec3", "paper-hysteresis"])
+def test_vectorised_rollout_equals_single_run_without_learning(tmp_path, rule):
+    """Also under a diagnostic supervisor rule (the paper's D_good, hand-back at half its box):
+    the rule's one home serves the loop's supervisor and the vectorised step alike."""
     seeds, budget, overrides = [0, 1], 250, {"updates_per_step": 0}
-    vec = bench.run_algo("reil", seeds, budget, chunk=128, overrides=overrides, keep_state=True)
+    d = make_d_good(*rule)
+    vec = bench.run_algo("reil", seeds, budget, chunk=128, overrides=overrides, keep_state=True, d_good=d)
+    if d.handback < 1:  # the supervisor kept control in some states inside D_good: hysteresis acted
+        b = jax.tree.map(np.asarray, vec["state"].buffer.data)  # (seed, row, ...)
+        assert np.any((b.f_demo[:, :budget] == 1) & in_d_good(b.obs[:, :budget], d)), "setup changed"
     for i, seed in enumerate(seeds):
-        rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides)
+        rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides, d_good=d)
         run = vec["runs"][i]
         assert run["episode_lengths"] == [r["length"] for r in rows]
         assert run["episode_supervised_steps"] == [r["supervised_steps"] for r in rows]
@@ -114,6 +123,8 @@ def test_bench_writes_results_table_and_figure(tmp_path):
     assert set(summary["algos"]) == {"reil", "hg-dagger"}
     res = json.loads((out / report.RESULTS_FILE).read_text())
     assert {"command", "machine", "wall_time_s"} <= set(res["meta"])
+    assert res["meta"]["supervisor"] == {"d_good": "spec", "handback": 1.0}  # SPEC 3's rule by default
+    assert "Not the SPEC 3 protocol" not in (out / report.TABLE_FILE).read_text()
     assert len(res["runs"]) == 4
     for r in res["runs"]:
         assert {"algo", "seed", "success", "supervised_steps", "env_steps", "episodes", "wall_time_s"} <= set(r)
@@ -200,6 +211,21 @@ def test_a_crash_keeps_the_finished_algorithms_and_resume_runs_only_the_rest(tmp
     res3 = json.loads((out / report.RESULTS_FILE).read_text())
     assert [r["algo"] for r in res3["runs"]] == ["reil", "reil", "iarl", "iarl"]
     assert res3["meta"]["kept_from_previous"] == ["iarl"] and res3["meta"]["per_algo"]["reil"]["config"]["beta"] == 0.2
+
+    # another supervisor rule: iarl runs again, and the table says it is not the SPEC 3 protocol
+    ran.clear()
+    bench.run(_bench_args(out, "--algos", "iarl", "--resume", "--handback", "0.5"))
+    assert ran == ["iarl"] and "runs iarl again: supervisor differ" in capsys.readouterr().err
+    res4 = json.loads((out / report.RESULTS_FILE).read_text())
+    assert res4["meta"]["per_algo"]["iarl"]["supervisor"] == {"d_good": "spec", "handback": 0.5}
+    assert "Not the SPEC 3 protocol" in (out / report.TABLE_FILE).read_text()
+    # a results file from before the setting existed was made with SPEC 3's rule: resume keeps it
+    for k in (res4["meta"], *res4["meta"]["per_algo"].values()):
+        k.pop("supervisor")
+    (out / report.RESULTS_FILE).write_text(json.dumps(res4))
+    ran.clear()
+    bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2"))
+    assert ran == [] and "--resume keeps reil" in capsys.readouterr().err
 
 
 def test_resume_refuses_a_file_that_is_not_a_results_file(tmp_path):

@@ -10,7 +10,10 @@ import numpy as np
 import reil  # noqa: F401
 from reil.interaction.loop import run_episode
 from reil.models.policy import actor_from_meta, load_policy
-from reil.supervisors.cartpole import DGoodSupervisor, ExpertPolicy, expert_path, in_d_good
+import pytest
+
+from reil.supervisors.cartpole import (PAPER_D_GOOD, DGoodSupervisor, ExpertPolicy, expert_path, in_d_good,
+                                     make_d_good, supervisor_drives)
 from reil.supervisors.train_expert import balance_successes
 
 
@@ -34,6 +37,40 @@ def test_d_good_bounds():
         s = np.zeros(4)
         s[i] = v
         assert not in_d_good(s) and not in_d_good(-s)
+
+
+def test_paper_d_good_bounds_only_position_and_angle():
+    fast = np.array([1.99, 30.0, math.radians(11.9), -40.0])  # velocities far outside SPEC 3's bounds
+    assert in_d_good(fast, PAPER_D_GOOD) and not in_d_good(fast)
+    for i, v in [(0, 2.01), (2, math.radians(12.1))]:
+        s = np.zeros(4)
+        s[i] = v
+        assert not in_d_good(s, PAPER_D_GOOD) and not in_d_good(-s, PAPER_D_GOOD)
+
+
+def test_hand_back_scale_is_hysteresis_on_hand_built_states():
+    d = make_d_good("spec", 0.5)  # hand back only inside |x| < 1, |x_dot| < 1.5, |theta| < 6 deg, |theta_dot| < 2
+    out, between, inner = (np.array([0.0, 0.0, math.radians(a), 0.0]) for a in (13.0, 9.0, 3.0))
+    drives = lambda s, driving: bool(supervisor_drives(s, np.bool_(driving), d))  # noqa: E731
+    assert drives(out, False) and drives(out, True)  # takes over outside D_good, keeps control there
+    assert not drives(between, False)  # inside D_good: no take-over ...
+    assert drives(between, True)  # ... but once driving it keeps control until the inner box
+    assert not drives(inner, True) and not drives(inner, False)
+    spec = make_d_good()  # SPEC 3: memoryless, hands back on the first step inside
+    assert not supervisor_drives(between, np.bool_(True), spec)
+    # the stateful supervisor applies the same rule step by step and forgets it at each reset
+    sup = DGoodSupervisor(policy=lambda obs: np.zeros(1), d_good=d)
+    assert [sup.wants_control(s) for s in (between, out, between, between, inner, between)] == [
+        False, True, True, True, False, False]
+    sup.wants_control(out)
+    sup.reset(between)
+    assert not sup.wants_control(between)
+
+
+@pytest.mark.parametrize("name, scale", [("spec", 0.0), ("spec", 1.5), ("spec", float("nan")), ("gym", 1.0)])
+def test_bad_supervisor_rules_are_refused(name, scale):
+    with pytest.raises(ValueError):
+        make_d_good(name, scale)
 
 
 def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reentry():

@@ -43,16 +43,22 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true",
                    help="keep the algorithms already in --out/results.json that were run with the same seeds, "
                         "budget and config, and run only the others (the files are written after every algorithm)")
+    p.add_argument("--d-good", default="spec", choices=("spec", "paper"),
+                   help="the supervisor's acceptable set: SPEC 3's (default) or the paper text's, which bounds only "
+                        "|x| and |theta| (a diagnostic of the protocol)")
+    p.add_argument("--handback", type=float, default=1.0, metavar="SCALE",
+                   help="the supervisor hands back once the state is inside D_good scaled by SCALE (default 1: "
+                        "SPEC 3, the first step inside; below 1: hysteresis, a diagnostic of the protocol)")
     p.add_argument("--no-progress", action="store_true")
 
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
-                  success_len: int = SUCCESS_LEN):
+                  success_len: int = SUCCESS_LEN, d_good=None):
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.bench.vector import ExpertSpec, Protocol
     from reil.models.policy import load_policy
-    from reil.supervisors.cartpole import expert_path
+    from reil.supervisors.cartpole import SPEC_D_GOOD, expert_path
 
     config = make_config(algo, "cartpole", **(overrides or {}))
     if config.pretrain_demo_steps or config.pretrain_updates:
@@ -66,12 +72,12 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
     if success_len < 1:
         raise ValueError(f"success_len must be >= 1, got {success_len}")
     return Protocol(learner, ExpertSpec.from_meta(meta), budget, success_len=success_len,
-                    shared_step=shared_step), params
+                    d_good=SPEC_D_GOOD if d_good is None else d_good, shared_step=shared_step), params
 
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
              shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
-             keep_state: bool = False) -> dict:
+             keep_state: bool = False, d_good=None) -> dict:
     """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
     timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
     from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
@@ -79,7 +85,7 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
     from reil.metrics.episode import cartpole_success
 
     seeds = [int(s) for s in seeds]
-    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len)
+    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good)
     chunk = max(1, min(chunk, budget))
     n_chunks = -(-budget // chunk)
     t0 = time.perf_counter()
@@ -187,6 +193,7 @@ def _machine() -> dict:
 def run(args) -> dict:
     from reil.bench import report
     from reil.cli.common import parse_overrides
+    from reil.supervisors.cartpole import make_d_good
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     if not algos:
@@ -195,14 +202,16 @@ def run(args) -> dict:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     overrides = parse_overrides(args.set)
+    supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
+    d_good = make_d_good(**supervisor)
     for a in algos:  # validate every name before the first long run
-        make_protocol(a, args.budget, overrides, success_len=args.success_len)
+        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     previous = report.read_results(out) if args.resume else None
     settings = {"seeds": seeds, "budget": args.budget, "success_len": args.success_len,
-                "shared_step": not args.per_seed_step}
+                "shared_step": not args.per_seed_step, "supervisor": supervisor}
     reused = _reusable(previous, algos, settings, overrides)
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
 
@@ -216,7 +225,7 @@ def run(args) -> dict:
                 ta = time.perf_counter()
                 results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
                                         shared_step=not args.per_seed_step, success_len=args.success_len,
-                                        compact=not args.no_compact, progress=progress))
+                                        compact=not args.no_compact, progress=progress, d_good=d_good))
                 results[-1].update(settings, wall_s=round(time.perf_counter() - ta, 3))
             # after every algorithm: a crash or Ctrl-C later loses only the algorithm then running
             files = _write(out, args, overrides, results, kept, previous, time.perf_counter() - t0,
@@ -232,7 +241,9 @@ def run(args) -> dict:
 
 
 PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
-                 "seeds", "budget", "success_len", "shared_step", "wall_s", "command")
+                 "seeds", "budget", "success_len", "shared_step", "supervisor", "wall_s", "command")
+# what a results file written before a setting existed was run with
+SETTING_DEFAULTS = {"supervisor": {"d_good": "spec", "handback": 1.0}}
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,
@@ -252,7 +263,8 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
             "seeds": results[0]["seeds"], "algos": [r["algo"] for r in results],
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
             "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
-            "success_len": args.success_len, "compact": not args.no_compact, "per_algo": per_algo}
+            "success_len": args.success_len, "supervisor": results[0]["supervisor"],
+            "compact": not args.no_compact, "per_algo": per_algo}
     return report.write_all(out, [r for res in results for r in res["runs"]] + kept, meta)
 
 
@@ -275,7 +287,7 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         if pa is None or not runs:
             continue
         mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
-        theirs = {**{k: pa.get(k, meta.get(k)) for k in settings}, "config": pa.get("config")}
+        theirs = {**{k: pa.get(k, meta.get(k, SETTING_DEFAULTS.get(k))) for k in settings}, "config": pa.get("config")}
         differ = [k for k in mine if theirs[k] != mine[k]]
         if differ:
             print(f"reil bench cartpole: --resume runs {a} again: {', '.join(differ)} differ from the {RESULTS_FILE} in "

@@ -91,11 +91,20 @@ def welch_tests(runs: list[dict]) -> list[dict]:
     return out
 
 
+def _protocol_note(supervisor: dict | None) -> list[str]:
+    """A table made with another supervisor rule than SPEC 3's says so at its top."""
+    if not supervisor or supervisor == {"d_good": "spec", "handback": 1.0}:
+        return []
+    return [f"**Not the SPEC 3 protocol** (a diagnostic): the supervisor's `D_good` is the {supervisor['d_good']!r} "
+            f"set and it hands back inside `D_good` scaled by {supervisor['handback']}.", ""]
+
+
 def table_md(runs: list[dict], meta: dict) -> str:
     s, tests = summary(runs), welch_tests(runs)
     lines = ["# Simulated CartPole results (`reil bench cartpole`)", "",
              f"Command: `{meta.get('command', '')}`  ", f"Budget {meta.get('budget')} environment steps per run; "
              f"total wall time {meta.get('wall_time_s')} s.", "",
+             *_protocol_note(meta.get("supervisor")),
              "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
              "Paper: Table \"Simulated Cartpole Results\".", "",
              "| algorithm | supervised steps (ours) | success (ours) | supervised steps (paper) | success (paper) "

@@ -8,7 +8,7 @@ Python - written over an explicit `RunState`:
     a_t = expert(s_t) if f_demo_t else clip(pi(s_t));  executed = clip(a_t + 0.2 * noise_g)
     s_{t+1} = cartpole_step(s_t, executed);  terminated = cartpole_failed(s_{t+1})
     last = terminated or t + 1 >= 3000 (TimeLimit) or g + 1 >= budget
-    f_demo_next = f_demo_t if last else not in_d_good(s_{t+1})
+    f_demo_next = f_demo_t if last else supervisor_drives(s_{t+1}, f_demo_t)
     row -> replay memory; then, once it holds a minibatch, learner.train(..., train_key(seed, g), U/S)
 
 The physics, the `D_good` rule, the replay memory and the learner update are the project's own
@@ -37,7 +37,7 @@ from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
 from reil.interaction.seeding import episode_seed, learner_key, noise_table
 from reil.models.mlp import Actor
-from reil.supervisors.cartpole import in_d_good
+from reil.supervisors.cartpole import SPEC_D_GOOD, DGood, supervisor_drives
 from reil.tasks import get_task
 
 SUCCESS_LEN = get_task("cartpole").success_len  # SPEC 3, from the task registry (its one home)
@@ -103,6 +103,7 @@ class Protocol:
     budget: int
     max_episode_steps: int = MAX_EPISODE_STEPS
     success_len: int = SUCCESS_LEN
+    d_good: DGood = SPEC_D_GOOD  # the supervisor's rule (SPEC 3 unless a diagnostic asks otherwise)
     shared_step: bool = True
     """Keep `LearnerState.step` unbatched: every live run has made the same number of updates, so
     the TD3 delay's `lax.cond` stays a branch instead of becoming a select over both updates."""
@@ -132,7 +133,7 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     terminated = cartpole_failed(next_obs)
     truncated = env.t + 1 >= p.max_episode_steps
     last = terminated | truncated | (env.env_steps + 1 >= p.budget)
-    f_demo_next = jnp.where(last, f_demo, 1 - in_d_good(next_obs).astype(jnp.int32))
+    f_demo_next = jnp.where(last, f_demo, supervisor_drives(next_obs, f_demo > 0, p.d_good).astype(jnp.int32))
     f32 = jnp.float32
     row = Batch(obs=env.obs, action=executed, r_task=jnp.asarray(R_TASK, f32), next_obs=next_obs,
                 terminated=terminated.astype(f32), f_demo=f_demo.astype(f32), f_demo_next=f_demo_next.astype(f32))
@@ -148,7 +149,7 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     reset_obs = reset_states[jnp.minimum(episode, n_resets - 1)]
     new = EnvCarry(
         obs=jnp.where(last, reset_obs, next_obs),
-        f_demo=jnp.where(last, 1 - in_d_good(reset_obs).astype(jnp.int32), f_demo_next),
+        f_demo=jnp.where(last, supervisor_drives(reset_obs, jnp.zeros_like(last), p.d_good).astype(jnp.int32), f_demo_next),
         t=jnp.where(last, 0, env.t + 1),
         episode=episode, env_steps=env_steps, supervised_steps=env.supervised_steps + f_demo,
         agent_run=jnp.where(last, 0, agent_run), ep_max_run=jnp.where(last, 0, ep_max_run),
@@ -280,7 +281,7 @@ def init_runs(p: Protocol, seeds) -> RunState:
     n = len(seeds)
     zi = lambda: jnp.zeros((n,), jnp.int32)  # noqa: E731 - distinct arrays: the chunk donates them
     zb = lambda: jnp.zeros((n,), bool)  # noqa: E731
-    env = EnvCarry(obs=obs0, f_demo=1 - in_d_good(obs0).astype(jnp.int32), t=zi(), episode=zi(), env_steps=zi(),
+    env = EnvCarry(obs=obs0, f_demo=supervisor_drives(obs0, zb(), p.d_good).astype(jnp.int32), t=zi(), episode=zi(), env_steps=zi(),
                    supervised_steps=zi(), agent_run=zi(), ep_max_run=zi(), success=zb(), done=zb(),
                    reset_overflow=zb(), finite=jnp.ones((n,), bool))
     return RunState(states, buffers, env)

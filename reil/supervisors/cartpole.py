@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,10 +23,50 @@ THETA_DOT_GOOD = 4.0
 EXPERT_NAME = "cartpole_td3"
 
 
-def in_d_good(obs):
-    """SPEC 3's acceptable set: |x| < 2.0, |x_dot| < 3.0, |theta| < 12 deg, |theta_dot| < 4.0."""
-    return ((abs(obs[..., 0]) < X_GOOD) & (abs(obs[..., 1]) < X_DOT_GOOD)
-            & (abs(obs[..., 2]) < THETA_GOOD) & (abs(obs[..., 3]) < THETA_DOT_GOOD))
+class DGood(NamedTuple):
+    """The supervisor's rule: the acceptable box `D_good` and where a take-over ends.
+
+    `handback` scales the box the state must re-enter before the supervisor hands back: 1 is
+    SPEC 3 (hand back on the first step inside `D_good`); below 1 is hysteresis, a diagnostic
+    of the protocol (`reil bench cartpole --handback`), not the paper's setting."""
+
+    x: float = X_GOOD
+    x_dot: float = X_DOT_GOOD
+    theta: float = THETA_GOOD
+    theta_dot: float = THETA_DOT_GOOD
+    handback: float = 1.0
+
+
+SPEC_D_GOOD = DGood()
+# The paper's text (section "Simulated cartpole") bounds only the position and the angle,
+# |s_1| < 2.0 and |s_3| < 12 pi / 180; SPEC 3 adds |x_dot| < 3.0 and |theta_dot| < 4.0.
+PAPER_D_GOOD = DGood(x_dot=math.inf, theta_dot=math.inf)
+D_GOOD_SETS = {"spec": SPEC_D_GOOD, "paper": PAPER_D_GOOD}
+
+
+def make_d_good(d_good: str = "spec", handback: float = 1.0) -> DGood:
+    """The named acceptable set `d_good` with a hand-back scale; a clear error for anything else."""
+    if d_good not in D_GOOD_SETS:
+        raise ValueError(f"unknown D_good {d_good!r}; choose from {', '.join(D_GOOD_SETS)}")
+    handback = float(handback)
+    if not 0.0 < handback <= 1.0:
+        raise ValueError(f"the hand-back scale must be in (0, 1] (1 = SPEC 3), got {handback}")
+    return D_GOOD_SETS[d_good]._replace(handback=handback)
+
+
+def in_d_good(obs, d: DGood = SPEC_D_GOOD, scale: float = 1.0):
+    """Inside `d` scaled by `scale` (SPEC 3's set: |x| < 2.0, |x_dot| < 3.0, |theta| < 12 deg,
+    |theta_dot| < 4.0)."""
+    return ((abs(obs[..., 0]) < scale * d.x) & (abs(obs[..., 1]) < scale * d.x_dot)
+            & (abs(obs[..., 2]) < scale * d.theta) & (abs(obs[..., 3]) < scale * d.theta_dot))
+
+
+def supervisor_drives(obs, driving, d: DGood = SPEC_D_GOOD):
+    """Whether the supervisor drives in state `obs`, given whether it drove the step before:
+    it takes over outside `D_good` and, once driving, keeps control until the state is inside
+    `D_good` scaled by `d.handback`. The rule's one home: `DGoodSupervisor` and the vectorised
+    benchmark both call it (bools for NumPy, JAX bool arrays inside `jit`)."""
+    return (driving & ~in_d_good(obs, d, d.handback)) | (~driving & ~in_d_good(obs, d))
 
 
 def expert_path(name: str = EXPERT_NAME) -> Path:
@@ -46,14 +87,20 @@ class ExpertPolicy:
 
 
 class DGoodSupervisor(Supervisor):
-    """Takes over on leaving `D_good`, hands back on the first step back inside."""
+    """Takes over on leaving `D_good`, hands back on the first step back inside (SPEC 3), or
+    later with a hand-back scale below 1 (`supervisor_drives`)."""
 
-    def __init__(self, policy=None, in_good=in_d_good):
+    def __init__(self, policy=None, d_good: DGood = SPEC_D_GOOD):
         self.policy = policy if policy is not None else ExpertPolicy()
-        self.in_good = in_good
+        self.d_good = d_good
+        self.driving = False
+
+    def reset(self, obs, info=None):
+        self.driving = False
 
     def wants_control(self, obs, info=None) -> bool:
-        return not bool(self.in_good(np.asarray(obs)))
+        self.driving = bool(supervisor_drives(np.asarray(obs), np.bool_(self.driving), self.d_good))
+        return self.driving
 
     def act(self, obs, info=None):
         return self.policy(obs)
