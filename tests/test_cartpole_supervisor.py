@@ -113,3 +113,18 @@ def test_expert_check_reports_balance_and_edge_recoveries():
     out = json.loads(r.stdout)
     assert out["trials"] == 4 and out["balanced_3000_steps"] == 4
     assert out["edge_trials"] == 200 and 150 <= out["edge_recovered"] <= 200
+    # under the protocol's 0.2 noise on the supervisor's actions it still recovers them
+    r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--noise", "0.2"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["noise"] == 0.2 and out["balanced_3000_steps"] == 4 and 150 <= out["edge_recovered"] <= 200
+
+
+def test_expert_check_noise_is_really_added():
+    params, meta, _ = load_policy(expert_path())
+    act = actor_from_meta(meta).apply
+    assert balance_successes(act, params, n_trials=8, seed=777) == 8
+    assert balance_successes(act, params, n_trials=8, seed=777, noise_std=5.0) < 8  # near bang-bang at random
+    with pytest.raises(ValueError):
+        balance_successes(act, params, n_trials=8, noise_std=-0.1)

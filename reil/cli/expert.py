@@ -22,6 +22,9 @@ def add_parser(sub) -> None:
     c.add_argument("task", choices=["cartpole"])
     c.add_argument("--trials", type=int, default=100)
     c.add_argument("--path", default=None)
+    c.add_argument("--noise", type=float, default=0.0, metavar="STD",
+                   help="Gaussian noise added to the expert's actions (the protocol adds 0.2 to the supervisor's: "
+                        "does the expert still recover under it?); default 0: deterministic")
     c.set_defaults(handler=_check)
 
 
@@ -45,13 +48,15 @@ def _check(args) -> int:
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
+    if not args.noise >= 0.0:
+        raise UserError(f"--noise must be >= 0, got {args.noise}")
     with user_errors():
         params, meta, _ = load_policy(args.path or expert_path())
     from reil.models.policy import actor_from_meta
 
     act_fn = actor_from_meta(meta).apply
-    ok = balance_successes(act_fn, params, args.trials)
+    ok = balance_successes(act_fn, params, args.trials, noise_std=args.noise)
     # the take-over states: how often the supervisor itself can still save the pole from there
-    print(json.dumps({"trials": args.trials, "balanced_3000_steps": ok,
-                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params)}))
+    print(json.dumps({"trials": args.trials, "noise": args.noise, "balanced_3000_steps": ok,
+                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, noise_std=args.noise)}))
     return 0

@@ -48,29 +48,43 @@ def reset_states(n: int, seed: int) -> np.ndarray:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3))
-def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS):
-    """Steps each trial stays up under the deterministic policy (vectorised over trials)."""
+def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS, noise=None):
+    """Steps each trial stays up under the policy (vectorised over trials). `noise`, if given,
+    is (horizon, trials, act_dim), added to each action before the clip to [-1, 1], as the
+    protocol's exploration noise is added to the supervisor's actions; None: deterministic."""
 
-    def step(carry, _):
+    def step(carry, z):
         s, alive, n = carry
-        s2 = cartpole_step(s, act_fn(params, s))
+        a = act_fn(params, s) if z is None else jnp.clip(act_fn(params, s) + z, -1.0, 1.0)
+        s2 = cartpole_step(s, a)
         alive = alive & ~cartpole_failed(s2)
         return (s2, alive, n + alive), None
 
     n0 = jnp.zeros(states.shape[0], jnp.int32)
-    (_, _, n), _ = jax.lax.scan(step, (states, jnp.ones(states.shape[0], bool), n0), None, length=horizon)
+    (_, _, n), _ = jax.lax.scan(step, (states, jnp.ones(states.shape[0], bool), n0), noise, length=horizon)
     return n
 
 
-def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345) -> int:
-    lengths = balance_lengths(act_fn, params, jnp.asarray(reset_states(n_trials, seed)))
+def _noise(noise_std: float, seed: int, horizon: int, n_trials: int):
+    """Gaussian action noise for `balance_lengths` (CartPole's half action range is 1), or None."""
+    if noise_std < 0.0:
+        raise ValueError(f"the noise std must be >= 0, got {noise_std}")
+    if noise_std == 0.0:
+        return None
+    return noise_std * jax.random.normal(jax.random.PRNGKey(seed), (horizon, n_trials, 1), jnp.float32)
+
+
+def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345, noise_std: float = 0.0) -> int:
+    lengths = balance_lengths(act_fn, params, jnp.asarray(reset_states(n_trials, seed)), MAX_EPISODE_STEPS,
+                              _noise(noise_std, seed, MAX_EPISODE_STEPS, n_trials))
     return int(jnp.sum(lengths >= MAX_EPISODE_STEPS))
 
 
 EDGE_TRIALS = 200  # edge-of-D_good states the expert is checked on (training target: 150 of them)
 
 
-def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, horizon: int = 500) -> int:
+def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, horizon: int = 500,
+               noise_std: float = 0.0) -> int:
     """Of `n_trials` states drawn on the edge of D_good (|x| 1.9-2.0 moving outwards, or the
     pole at 10-12 degrees), how many the policy keeps up for `horizon` steps."""
     rng = np.random.default_rng(seed)
@@ -80,7 +94,8 @@ def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, h
     s[:half, 0] = sign[:half] * rng.uniform(1.9, 2.0, half)
     s[:half, 1] = sign[:half] * rng.uniform(0.0, 1.0, half)
     s[half:, 2] = sign[half:] * rng.uniform(0.17, 0.21, n_trials - half)
-    lengths = balance_lengths(act_fn, params, jnp.asarray(s, jnp.float32), horizon)
+    lengths = balance_lengths(act_fn, params, jnp.asarray(s, jnp.float32), horizon,
+                              _noise(noise_std, seed, horizon, n_trials))
     return int(jnp.sum(lengths >= horizon))
 
 
