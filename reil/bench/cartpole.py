@@ -287,7 +287,8 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         if pa is None or not runs:
             continue
         mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
-        theirs = {**{k: pa.get(k, meta.get(k, SETTING_DEFAULTS.get(k))) for k in settings}, "config": pa.get("config")}
+        theirs = {**{k: pa.get(k, meta.get(k, SETTING_DEFAULTS.get(k))) for k in settings},
+                  "config": pa.get("config")}
         differ = [k for k in mine if theirs[k] != mine[k]]
         if differ:
             print(f"reil bench cartpole: --resume runs {a} again: {', '.join(differ)} differ from the {RESULTS_FILE} in "

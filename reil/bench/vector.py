@@ -149,7 +149,8 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     reset_obs = reset_states[jnp.minimum(episode, n_resets - 1)]
     new = EnvCarry(
         obs=jnp.where(last, reset_obs, next_obs),
-        f_demo=jnp.where(last, supervisor_drives(reset_obs, jnp.zeros_like(last), p.d_good).astype(jnp.int32), f_demo_next),
+        f_demo=jnp.where(last, supervisor_drives(reset_obs, jnp.zeros_like(last), p.d_good).astype(jnp.int32),
+                         f_demo_next),
         t=jnp.where(last, 0, env.t + 1),
         episode=episode, env_steps=env_steps, supervised_steps=env.supervised_steps + f_demo,
         agent_run=jnp.where(last, 0, agent_run), ep_max_run=jnp.where(last, 0, ep_max_run),
@@ -281,8 +282,9 @@ def init_runs(p: Protocol, seeds) -> RunState:
     n = len(seeds)
     zi = lambda: jnp.zeros((n,), jnp.int32)  # noqa: E731 - distinct arrays: the chunk donates them
     zb = lambda: jnp.zeros((n,), bool)  # noqa: E731
-    env = EnvCarry(obs=obs0, f_demo=supervisor_drives(obs0, zb(), p.d_good).astype(jnp.int32), t=zi(), episode=zi(), env_steps=zi(),
-                   supervised_steps=zi(), agent_run=zi(), ep_max_run=zi(), success=zb(), done=zb(),
+    f_demo0 = supervisor_drives(obs0, zb(), p.d_good).astype(jnp.int32)
+    env = EnvCarry(obs=obs0, f_demo=f_demo0, t=zi(), episode=zi(), env_steps=zi(), supervised_steps=zi(),
+                   agent_run=zi(), ep_max_run=zi(), success=zb(), done=zb(),
                    reset_overflow=zb(), finite=jnp.ones((n,), bool))
     return RunState(states, buffers, env)
 
