@@ -60,5 +60,7 @@ print("episodes", ep, "steps", g, "takeovers", len(segs), "supervised", L.sum())
 print("mean len", L.mean(), "median", np.median(L), "p90", np.percentile(L, 90), "max", L.max())
 print("takeovers ending in failure during take-over", sum(s["fail_in"] for s in segs),
       "within 20 steps after hand-back", sum(s["fail_soon"] for s in segs))
+print("supervised steps in take-overs ending in a fall", int(sum(s["len"] for s in segs if s["fail_in"])),
+      "in recovered take-overs", int(sum(s["len"] for s in segs if not s["fail_in"])))
 print("exit variable (0 x,1 xdot,2 theta,3 thetadot):", Counter(s["why"] for s in segs).most_common(6))
 print("longest", sorted(segs, key=lambda s: -s["len"])[:5])
