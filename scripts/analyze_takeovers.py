@@ -19,10 +19,10 @@ from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.interaction.train import make_learner
-from reil.supervisors.cartpole import DGoodSupervisor, make_d_good
+from reil.supervisors.cartpole import D_GOOD_SETS, DGoodSupervisor, make_d_good
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-ap.add_argument("--d-good", default="spec", choices=("spec", "paper"))
+ap.add_argument("--d-good", default="spec", choices=tuple(D_GOOD_SETS))
 ap.add_argument("--handback", type=float, default=1.0)
 ap.add_argument("--max-steps", type=int, default=12000)
 args = ap.parse_args()

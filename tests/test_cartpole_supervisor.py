@@ -6,12 +6,11 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import reil  # noqa: F401
 from reil.interaction.loop import run_episode
 from reil.models.policy import actor_from_meta, load_policy
-import pytest
-
 from reil.supervisors.cartpole import (PAPER_D_GOOD, DGoodSupervisor, ExpertPolicy, expert_path, in_d_good,
                                      make_d_good, supervisor_drives)
 from reil.supervisors.train_expert import balance_successes
@@ -126,5 +125,6 @@ def test_expert_check_noise_is_really_added():
     act = actor_from_meta(meta).apply
     assert balance_successes(act, params, n_trials=8, seed=777) == 8
     assert balance_successes(act, params, n_trials=8, seed=777, noise_std=5.0) < 8  # near bang-bang at random
-    with pytest.raises(ValueError):
-        balance_successes(act, params, n_trials=8, noise_std=-0.1)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError):
+            balance_successes(act, params, n_trials=8, noise_std=bad)

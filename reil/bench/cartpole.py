@@ -19,6 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from reil.supervisors.cartpole import SPEC_RULE
 from reil.tasks import get_task
 
 CARTPOLE = get_task("cartpole")  # budget and success length have their one home there
@@ -43,10 +44,12 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true",
                    help="keep the algorithms already in --out/results.json that were run with the same seeds, "
                         "budget and config, and run only the others (the files are written after every algorithm)")
-    p.add_argument("--d-good", default="spec", choices=("spec", "paper"),
+    from reil.supervisors.cartpole import D_GOOD_SETS
+
+    p.add_argument("--d-good", default=SPEC_RULE["d_good"], choices=tuple(D_GOOD_SETS),
                    help="the supervisor's acceptable set: SPEC 3's (default) or the paper text's, which bounds only "
                         "|x| and |theta| (a diagnostic of the protocol)")
-    p.add_argument("--handback", type=float, default=1.0, metavar="SCALE",
+    p.add_argument("--handback", type=float, default=SPEC_RULE["handback"], metavar="SCALE",
                    help="the supervisor hands back once the state is inside D_good scaled by SCALE (default 1: "
                         "SPEC 3, the first step inside; below 1: hysteresis, a diagnostic of the protocol)")
     p.add_argument("--no-progress", action="store_true")
@@ -243,7 +246,7 @@ def run(args) -> dict:
 PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
                  "seeds", "budget", "success_len", "shared_step", "supervisor", "wall_s", "command")
 # what a results file written before a setting existed was run with
-SETTING_DEFAULTS = {"supervisor": {"d_good": "spec", "handback": 1.0}}
+SETTING_DEFAULTS = {"supervisor": SPEC_RULE}
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,

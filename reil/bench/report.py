@@ -93,7 +93,9 @@ def welch_tests(runs: list[dict]) -> list[dict]:
 
 def _protocol_note(supervisor: dict | None) -> list[str]:
     """A table made with another supervisor rule than SPEC 3's says so at its top."""
-    if not supervisor or supervisor == {"d_good": "spec", "handback": 1.0}:
+    from reil.supervisors.cartpole import SPEC_RULE
+
+    if not supervisor or supervisor == SPEC_RULE:
         return []
     return [f"**Not the SPEC 3 protocol** (a diagnostic): the supervisor's `D_good` is the {supervisor['d_good']!r} "
             f"set and it hands back inside `D_good` scaled by {supervisor['handback']}.", ""]

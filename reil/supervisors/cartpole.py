@@ -42,6 +42,7 @@ SPEC_D_GOOD = DGood()
 # |s_1| < 2.0 and |s_3| < 12 pi / 180; SPEC 3 adds |x_dot| < 3.0 and |theta_dot| < 4.0.
 PAPER_D_GOOD = DGood(x_dot=math.inf, theta_dot=math.inf)
 D_GOOD_SETS = {"spec": SPEC_D_GOOD, "paper": PAPER_D_GOOD}
+SPEC_RULE = {"d_good": "spec", "handback": 1.0}  # `make_d_good`'s arguments for SPEC 3's rule, as results record it
 
 
 def make_d_good(d_good: str = "spec", handback: float = 1.0) -> DGood:

@@ -67,7 +67,7 @@ def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS, no
 
 def _noise(noise_std: float, seed: int, horizon: int, n_trials: int):
     """Gaussian action noise for `balance_lengths` (CartPole's half action range is 1), or None."""
-    if noise_std < 0.0:
+    if not noise_std >= 0.0:  # NaN too
         raise ValueError(f"the noise std must be >= 0, got {noise_std}")
     if noise_std == 0.0:
         return None
