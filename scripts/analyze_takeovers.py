@@ -1,13 +1,18 @@
 #!/usr/bin/env python3
 """Where do a ReIL CartPole run's supervised steps go? Runs `reil train cartpole --algo reil
---seed 0` semantics (same loop, learner, seeds) for up to 12,000 steps and prints, per take-over:
+--seed N` semantics (same loop, learner, seeds) for up to 12,000 steps and prints, per take-over:
 its length, whether the episode failed before the hand-back, and which D_good bound triggered it.
+With --oracle it also asks of every take-over state whether any controller could have saved it
+(`reil.supervisors.recoverability.savable`): a fall from a savable state is the supervisor's,
+a fall from a lost one is not.
 
     python scripts/analyze_takeovers.py                      # SPEC 3's supervisor rule
     python scripts/analyze_takeovers.py --handback 0.5       # the diagnostics' other rules
     python scripts/analyze_takeovers.py --d-good paper
+    python scripts/analyze_takeovers.py --seed 3 --oracle --json takeovers-3.json
 """
 import argparse
+import json
 from collections import Counter
 
 import gymnasium as gym
@@ -25,17 +30,20 @@ ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--d-good", default="spec", choices=tuple(D_GOOD_SETS))
 ap.add_argument("--handback", type=float, default=1.0)
 ap.add_argument("--max-steps", type=int, default=12000)
+ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--oracle", action="store_true", help="could any controller have saved each take-over state?")
+ap.add_argument("--json", help="write every take-over (and the oracle's answers) to this file")
 args = ap.parse_args()
 d = make_d_good(args.d_good, args.handback)
 bounds = np.array([d.x, d.x_dot, d.theta, d.theta_dot])
 
 env = gym.make("reil/ContinuousCartPole-v0")
 c = make_config("reil")
-on = OnlineLearner(make_learner(c, env), 0)
-sup, noise = DGoodSupervisor(d_good=d), StepNoise(0, 1)
+on = OnlineLearner(make_learner(c, env), args.seed)
+sup, noise = DGoodSupervisor(d_good=d), StepNoise(args.seed, 1)
 segs, g, ep, success = [], 0, 0, False
 while g < args.max_steps and not success:
-    e = run_episode(env, on.policy, sup, seed=episode_seed(0, ep), noise=noise, noise_std=c.exploration_noise,
+    e = run_episode(env, on.policy, sup, seed=episode_seed(args.seed, ep), noise=noise, noise_std=c.exploration_noise,
                     max_steps=args.max_steps - g, on_step=on.observe)
     f, term = e.f_demo, e.steps[-1].terminated
     i = 0
@@ -46,7 +54,7 @@ while g < args.max_steps and not success:
                 j += 1
             # the take-over was decided on the state of step i: which bound did it break?
             why = tuple(int(k) for k in np.flatnonzero(np.abs(e.steps[i].obs) >= bounds))
-            segs.append({"ep": ep, "len": j - i, "fail_in": bool(term and j == len(f)),
+            segs.append({"ep": ep, "len": j - i, "obs": [float(v) for v in e.steps[i].obs], "fail_in": bool(term and j == len(f)),
                          "fail_soon": bool(term and j < len(f) and len(f) - j <= 20), "why": why, "g": g + i})
             i = j
         else:
@@ -55,7 +63,7 @@ while g < args.max_steps and not success:
     ep += 1
     success = max(e.agent_segments, default=0) >= 3000
 L = np.array([s["len"] for s in segs])
-print("rule", d, "success", success)
+print("rule", d, "seed", args.seed, "success", success)
 print("episodes", ep, "steps", g, "takeovers", len(segs), "supervised", L.sum())
 print("mean len", L.mean(), "median", np.median(L), "p90", np.percentile(L, 90), "max", L.max())
 print("takeovers ending in failure during take-over", sum(s["fail_in"] for s in segs),
@@ -64,3 +72,22 @@ print("supervised steps in take-overs ending in a fall", int(sum(s["len"] for s 
       "in recovered take-overs", int(sum(s["len"] for s in segs if not s["fail_in"])))
 print("exit variable (0 x,1 xdot,2 theta,3 thetadot):", Counter(s["why"] for s in segs).most_common(6))
 print("longest", sorted(segs, key=lambda s: -s["len"])[:5])
+
+if args.oracle:
+    from reil.supervisors.recoverability import HORIZON, savable
+
+    r = savable(np.array([s["obs"] for s in segs]), sup.policy._act, sup.policy.params)
+    for s, i in zip(segs, range(len(segs))):
+        s.update({k: (bool(v[i]) if v.dtype == bool else int(v[i])) for k, v in r.items()})
+    fell = [s for s in segs if s["fail_in"]]
+    print(f"oracle (some controller keeps it up {HORIZON} steps): savable take-over states {int(r['savable'].sum())}"
+          f" of {len(segs)}; of the {len(fell)} ending in a fall: savable {sum(s['savable'] for s in fell)},"
+          f" pole already lost {sum(s['pole_lost'] for s in fell)}")
+    print("saved by (steps >= horizon):", {k: int((v >= HORIZON).sum()) for k, v in r.items() if v.dtype != bool})
+    print("falls by exit variable and savable:", Counter((s["why"], s["savable"]) for s in fell).most_common())
+    print("supervised steps in falls from savable states", sum(s["len"] for s in fell if s["savable"]),
+          "from lost states", sum(s["len"] for s in fell if not s["savable"]))
+if args.json:
+    with open(args.json, "w") as fh:
+        json.dump({"seed": args.seed, "rule": d._asdict(), "success": bool(success), "episodes": ep, "steps": g,
+                   "takeovers": segs}, fh, indent=1)

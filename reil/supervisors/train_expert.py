@@ -18,12 +18,13 @@ import numpy as np
 
 import reil  # noqa: F401
 from reil.algorithms.config import make_config
-from reil.envs.cartpole import MAX_EPISODE_STEPS, cartpole_failed, cartpole_step
+from reil.envs.cartpole import MAX_EPISODE_STEPS
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
 from reil.supervisors.base import Supervisor
+from reil.supervisors.recoverability import steps_up
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
                   updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
@@ -52,17 +53,9 @@ def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS, no
     """Steps each trial stays up under the policy (vectorised over trials). `noise`, if given,
     is (horizon, trials, act_dim), added to each action before the clip to [-1, 1], as the
     protocol's exploration noise is added to the supervisor's actions; None: deterministic."""
-
-    def step(carry, z):
-        s, alive, n = carry
-        a = act_fn(params, s) if z is None else jnp.clip(act_fn(params, s) + z, -1.0, 1.0)
-        s2 = cartpole_step(s, a)
-        alive = alive & ~cartpole_failed(s2)
-        return (s2, alive, n + alive), None
-
-    n0 = jnp.zeros(states.shape[0], jnp.int32)
-    (_, _, n), _ = jax.lax.scan(step, (states, jnp.ones(states.shape[0], bool), n0), noise, length=horizon)
-    return n
+    if noise is None:
+        return steps_up(lambda s, t: act_fn(params, s), states, horizon)
+    return steps_up(lambda s, z: jnp.clip(act_fn(params, s) + z, -1.0, 1.0), states, horizon, noise)
 
 
 def _noise(noise_std: float, seed: int, horizon: int, n_trials: int):
