@@ -74,19 +74,23 @@ print("exit variable (0 x,1 xdot,2 theta,3 thetadot):", Counter(s["why"] for s i
 print("longest", sorted(segs, key=lambda s: -s["len"])[:5])
 
 if args.oracle:
-    from reil.supervisors.recoverability import HORIZON, savable
+    from reil.supervisors.recoverability import HORIZON, NEVER, SURVIVAL_KEYS, savable
 
-    r = savable(np.array([s["obs"] for s in segs]), sup.policy._act, sup.policy.params)
-    for s, i in zip(segs, range(len(segs))):
+    r = savable(np.array([s["obs"] for s in segs]), sup.policy._act, sup.policy.params, d=d)
+    for i, s in enumerate(segs):
         s.update({k: (bool(v[i]) if v.dtype == bool else int(v[i])) for k, v in r.items()})
     fell = [s for s in segs if s["fail_in"]]
     print(f"oracle (some controller keeps it up {HORIZON} steps): savable take-over states {int(r['savable'].sum())}"
           f" of {len(segs)}; of the {len(fell)} ending in a fall: savable {sum(s['savable'] for s in fell)},"
           f" pole already lost {sum(s['pole_lost'] for s in fell)}")
-    print("saved by (steps >= horizon):", {k: int((v >= HORIZON).sum()) for k, v in r.items() if v.dtype != bool})
+    print("saved by (steps >= horizon):", {k: int((r[k] >= HORIZON).sum()) for k in SURVIVAL_KEYS})
     print("falls by exit variable and savable:", Counter((s["why"], s["savable"]) for s in fell).most_common())
     print("supervised steps in falls from savable states", sum(s["len"] for s in fell if s["savable"]),
           "from lost states", sum(s["len"] for s in fell if not s["savable"]))
+    rec = [s for s in segs if not s["fail_in"] and s["fastest_back"] < NEVER and s["expert_back"] < NEVER]
+    print(f"recovered take-overs with a safe hand-back found ({len(rec)} of {len(segs) - len(fell)}):"
+          f" supervised steps in the run {sum(s['len'] for s in rec)}, deterministic expert"
+          f" {sum(s['expert_back'] for s in rec)}, fastest safe hand-back found {sum(s['fastest_back'] for s in rec)}")
 if args.json:
     with open(args.json, "w") as fh:
         json.dump({"seed": args.seed, "rule": d._asdict(), "success": bool(success), "episodes": ep, "steps": g,

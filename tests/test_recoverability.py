@@ -6,7 +6,8 @@ import numpy as np
 
 from reil.envs.cartpole import THETA_FAIL, cartpole_failed, cartpole_step
 from reil.supervisors.cartpole import ExpertPolicy
-from reil.supervisors.recoverability import HORIZON, lqr_gain, lqr_policy, pole_lost, savable, steps_up
+from reil.supervisors.cartpole import SPEC_D_GOOD, in_d_good, make_d_good
+from reil.supervisors.recoverability import HORIZON, NEVER, lqr_gain, lqr_policy, pole_lost, rollout, savable, steps_up
 
 DEG = math.pi / 180.0
 UPRIGHT = [0.0, 0.0, 0.01, 0.0]
@@ -33,6 +34,27 @@ def test_steps_up_counts_steps_before_the_failure_like_the_env_loop():
     xs = jnp.ones((100, 3, 1))
     assert np.array_equal(np.asarray(steps_up(lambda s, x: x, jnp.asarray(states), 100, xs)),
                           [_numpy_steps_up(s, 1.0, 100) for s in states])
+
+
+def test_rollout_hand_back_step_is_the_first_step_back_inside_d_good():
+    # the pole at 12.5 degrees falling back at 1 rad/s, no force: inside D_good after a few steps
+    state = np.array([0.0, 0.0, 12.5 * DEG, -1.0], np.float32)
+    for d in (SPEC_D_GOOD, make_d_good("spec", 0.5)):
+        s, want = state, NEVER
+        for t in range(1, 200):
+            s = cartpole_step(s, np.zeros(1, np.float32))
+            if cartpole_failed(s):
+                break
+            if in_d_good(s, d, d.handback):
+                want = t
+                break
+        up, back = rollout(lambda s, t: jnp.zeros(s.shape[:-1] + (1,)), jnp.asarray(state[None]), 200, d=d)
+        assert int(back[0]) == want
+        if d is SPEC_D_GOOD:
+            assert 1 <= want < 200
+    # a state that falls before it gets back never hands back
+    up, back = rollout(lambda s, t: jnp.zeros(s.shape[:-1] + (1,)), jnp.asarray([LOST_POLE], jnp.float32), 50)
+    assert int(back[0]) == NEVER and int(up[0]) < 5
 
 
 def test_pole_lost_is_a_proof_no_action_sequence_keeps_the_pole_up():
@@ -75,3 +97,7 @@ def test_savable_tells_lost_states_from_savable_ones():
     # the lost state went through the search too, and nothing kept it up
     assert all(r[k][2] < 5 for k in ("expert", "lqr", "full_force_then_expert", "full_force_then_lqr", "search"))
     assert r["search"][:2].tolist() == [0, 0]  # searched only where the others failed
+    # hand-backs: the upright state is inside after one step; the slow pole comes back; the lost one never
+    assert r["expert_back"][0] == 1 and r["fastest_back"][0] == 1
+    assert r["fastest_back"][1] <= r["expert_back"][1] < 100
+    assert r["expert_back"][2] == NEVER and r["fastest_back"][2] == NEVER

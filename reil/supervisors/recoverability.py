@@ -21,28 +21,40 @@ import numpy as np
 import scipy.linalg
 
 from reil.envs.cartpole import THETA_FAIL, cartpole_failed, cartpole_step
+from reil.supervisors.cartpole import SPEC_D_GOOD, DGood, in_d_good
 
 HORIZON = 500  # steps a saved state must stay up (10 s, as `train_expert.recoveries` checks)
 FULL_FORCE_STEPS = 40  # the full-force prefixes tried: 0..40 steps (0.8 s)
 SEARCH_STEPS, SEARCH_SAMPLES, SEARCH_ITERS = 60, 2048, 8  # cross-entropy search over the first 1.2 s
+NEVER = 10**6  # `rollout`'s hand-back step where the state never gets back inside
 
 
-def steps_up(policy, states, horizon: int, xs=None):
-    """Steps each state stays up (no failure) under `policy(state_batch, x_t) -> action`, where
+def rollout(policy, states, horizon: int, xs=None, d: DGood = SPEC_D_GOOD):
+    """Roll `policy(state_batch, x_t) -> action` out from `states` for `horizon` steps, where
     `x_t` is row t of `xs` (scanned, e.g. action noise) or the step index t when `xs` is None.
-    Traceable; vectorised over the leading axes of `states`."""
+    Returns `(up, back)`: the steps each state stays up (no failure), and the step at which it
+    is first back inside `d` scaled by `d.handback` with no failure before - where a take-over
+    that started there would hand back - or `NEVER`. Traceable; vectorised over the leading
+    axes of `states`."""
     xs = jnp.arange(horizon) if xs is None else xs
 
     def step(carry, x):
-        s, alive, n = carry
+        s, alive, n, back, t = carry
         s2 = cartpole_step(s, policy(s, x))
         alive = alive & ~cartpole_failed(s2)
-        return (s2, alive, n + alive), None
+        back = jnp.where(alive & (back == NEVER) & in_d_good(s2, d, d.handback), t + 1, back)
+        return (s2, alive, n + alive, back, t + 1), None
 
     batch = states.shape[:-1]
-    (_, _, n), _ = jax.lax.scan(step, (states, jnp.ones(batch, bool), jnp.zeros(batch, jnp.int32)), xs,
-                                length=horizon)
-    return n
+    init = (states, jnp.ones(batch, bool), jnp.zeros(batch, jnp.int32), jnp.full(batch, NEVER, jnp.int32),
+            jnp.zeros((), jnp.int32))
+    (_, _, n, back, _), _ = jax.lax.scan(step, init, xs, length=horizon)
+    return n, back
+
+
+def steps_up(policy, states, horizon: int, xs=None):
+    """The steps each state stays up under `policy` (`rollout`'s first answer)."""
+    return rollout(policy, states, horizon, xs)[0]
 
 
 def pole_lost(states, max_steps: int = 60) -> np.ndarray:
@@ -87,15 +99,17 @@ def lqr_policy(s, _=None):
     return jnp.clip(-(s @ jnp.asarray(lqr_gain(), jnp.float32).T), -1.0, 1.0)
 
 
-def _full_force_then(states, tail, horizon):
-    """Best survival over `k` steps of full force (+1 or -1) followed by `tail`, k = 0..40."""
+def _full_force_then(states, tail, horizon, d):
+    """Over `k` steps of full force (+1 or -1) followed by `tail`, k = 0..40: the best survival,
+    and the earliest hand-back among the combinations that keep the state up for `horizon`."""
     ks, signs = jnp.arange(FULL_FORCE_STEPS + 1), jnp.array([-1.0, 1.0])
 
     def one(s0, k, sign):
-        return steps_up(lambda s, t: jnp.where(t < k, jnp.full(s.shape[:-1] + (1,), sign), tail(s)), s0, horizon)
+        return rollout(lambda s, t: jnp.where(t < k, jnp.full(s.shape[:-1] + (1,), sign), tail(s)), s0, horizon, d=d)
 
-    per = jax.vmap(jax.vmap(jax.vmap(one, (None, None, 0)), (None, 0, None)), (0, None, None))(states, ks, signs)
-    return jnp.max(per.reshape(states.shape[0], -1), axis=1)
+    up, back = jax.vmap(jax.vmap(jax.vmap(one, (None, None, 0)), (None, 0, None)), (0, None, None))(states, ks, signs)
+    up, back = up.reshape(states.shape[0], -1), back.reshape(states.shape[0], -1)
+    return jnp.max(up, axis=1), jnp.min(jnp.where(up >= horizon, back, NEVER), axis=1)
 
 
 def _search(s0, key, tail, horizon):
@@ -119,13 +133,17 @@ def _search(s0, key, tail, horizon):
     return best
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
-def _cheap(expert_act, expert_params, states, horizon):
+@functools.partial(jax.jit, static_argnums=(0, 3, 4))
+def _cheap(expert_act, expert_params, states, horizon, d):
     expert = lambda s: expert_act(expert_params, s)  # noqa: E731
-    return {"expert": steps_up(lambda s, t: expert(s), states, horizon),
-            "lqr": steps_up(lqr_policy, states, horizon),
-            "full_force_then_expert": _full_force_then(states, expert, horizon),
-            "full_force_then_lqr": _full_force_then(states, lqr_policy, horizon)}
+    up_e, back_e = rollout(lambda s, t: expert(s), states, horizon, d=d)
+    up_l, back_l = rollout(lqr_policy, states, horizon, d=d)
+    up_fe, back_fe = _full_force_then(states, expert, horizon, d)
+    up_fl, back_fl = _full_force_then(states, lqr_policy, horizon, d)
+    safe = lambda up, back: jnp.where(up >= horizon, back, NEVER)  # noqa: E731
+    fastest = jnp.minimum(jnp.minimum(safe(up_e, back_e), safe(up_l, back_l)), jnp.minimum(back_fe, back_fl))
+    return {"expert": up_e, "lqr": up_l, "full_force_then_expert": up_fe, "full_force_then_lqr": up_fl,
+            "expert_back": back_e, "fastest_back": fastest}
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4))
@@ -136,13 +154,23 @@ def _searched(expert_act, expert_params, states, key, horizon):
                        jax.vmap(lambda s: _search(s, k2, lqr_policy, horizon))(states))
 
 
-def savable(states, expert_act, expert_params, horizon: int = HORIZON, search: bool = True, seed: int = 0) -> dict:
-    """Per state: steps survived under each controller (`expert`, `lqr`, `full_force_then_*`,
-    and `search` where the others failed, if `search`), `pole_lost`, and `savable` (some
-    controller kept it up for `horizon` steps). NumPy arrays."""
+SURVIVAL_KEYS = ("expert", "lqr", "full_force_then_expert", "full_force_then_lqr", "search")
+
+
+def savable(states, expert_act, expert_params, horizon: int = HORIZON, search: bool = True, seed: int = 0,
+            d: DGood = SPEC_D_GOOD) -> dict:
+    """Per take-over state, NumPy arrays:
+
+    - `SURVIVAL_KEYS`: steps survived under each controller (`search` only where the others
+      failed, if `search`; 0 elsewhere);
+    - `savable`: some controller kept it up for `horizon` steps; `pole_lost`: provably not;
+    - `expert_back`: the step at which the deterministic expert would hand back under `d`;
+      `fastest_back`: the earliest hand-back among the controllers that also keep it up for
+      `horizon` (an upper bound on the quickest safe recovery); `NEVER` where none.
+    """
     s = jnp.asarray(np.asarray(states, np.float32).reshape(-1, 4))
-    out = {k: np.asarray(v) for k, v in _cheap(expert_act, expert_params, s, horizon).items()}
-    ok = np.any([v >= horizon for v in out.values()], axis=0)
+    out = {k: np.asarray(v) for k, v in _cheap(expert_act, expert_params, s, horizon, d).items()}
+    ok = np.any([out[k] >= horizon for k in SURVIVAL_KEYS[:-1]], axis=0)
     out["search"] = np.zeros(len(s), np.int32)
     if search and (~ok).any():
         out["search"][~ok] = np.asarray(_searched(expert_act, expert_params, s[~ok], jax.random.PRNGKey(seed), horizon))
