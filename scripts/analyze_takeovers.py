@@ -10,6 +10,7 @@ a fall from a lost one is not.
     python scripts/analyze_takeovers.py --handback 0.5       # the diagnostics' other rules
     python scripts/analyze_takeovers.py --d-good paper
     python scripts/analyze_takeovers.py --seed 3 --oracle --json takeovers-3.json
+    python scripts/analyze_takeovers.py --summarize takeovers-*.json   # over seeds, from --oracle files
 """
 import argparse
 import json
@@ -33,7 +34,43 @@ ap.add_argument("--max-steps", type=int, default=12000)
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--oracle", action="store_true", help="could any controller have saved each take-over state?")
 ap.add_argument("--json", help="write every take-over (and the oracle's answers) to this file")
+ap.add_argument("--summarize", nargs="+", metavar="JSON", help="sum up --oracle --json files of several seeds; runs nothing")
 args = ap.parse_args()
+
+
+def summarize(paths):
+    """Per seed and in all: where the supervised steps of the runs in `paths` went."""
+    from reil.supervisors.recoverability import NEVER
+
+    rows = []
+    for path in paths:
+        with open(path) as fh:
+            run = json.load(fh)
+        t = run["takeovers"]
+        if t and "fastest_back" not in t[0]:
+            raise SystemExit(f"{path}: made without --oracle (or before it reported hand-backs)")
+        fell = [s for s in t if s["fail_in"]]
+        rec = [s for s in t if not s["fail_in"]]
+        quick = [s for s in rec if s["fastest_back"] < NEVER and s["expert_back"] < NEVER]
+        rows.append({"seed": run["seed"], "success": run["success"], "episodes": run["episodes"], "steps": run["steps"],
+                     "takeovers": len(t), "supervised": sum(s["len"] for s in t), "falls": len(fell),
+                     "falls_savable": sum(s["savable"] for s in fell), "falls_pole_lost": sum(s["pole_lost"] for s in fell),
+                     "supervised_in_lost_falls": sum(s["len"] for s in fell if not s["savable"]),
+                     "supervised_in_savable_falls": sum(s["len"] for s in fell if s["savable"]),
+                     "supervised_in_recoveries": sum(s["len"] for s in rec),
+                     "recoveries_compared": len(quick), "of_those_supervised": sum(s["len"] for s in quick),
+                     "of_those_expert_back": sum(s["expert_back"] for s in quick),
+                     "of_those_fastest_back": sum(s["fastest_back"] for s in quick)})
+    keys = [k for k in rows[0] if k not in ("seed", "success")]
+    total = {k: sum(r[k] for r in rows) for k in keys}
+    mean = {k: round(total[k] / len(rows), 1) for k in keys}
+    print(json.dumps({"seeds": [r["seed"] for r in rows], "successes": sum(r["success"] for r in rows),
+                      "total": total, "mean_per_seed": mean, "per_seed": rows}, indent=1))
+
+
+if args.summarize:
+    summarize(args.summarize)
+    raise SystemExit(0)
 d = make_d_good(args.d_good, args.handback)
 bounds = np.array([d.x, d.x_dot, d.theta, d.theta_dot])
 

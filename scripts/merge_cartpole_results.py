@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from reil.bench import report
+from reil.bench.cartpole import setting_default
 
 
 def main(argv: list[str]) -> int:
@@ -21,6 +22,13 @@ def main(argv: list[str]) -> int:
         r = json.loads((d / report.RESULTS_FILE).read_text())
         runs += r["runs"]
         parts.append(r["meta"])
+    # one table, one protocol: parts made with another supervisor rule or expert do not mix
+    for key, of in (("supervisor", lambda m: m), ("expert", lambda m: m["sha256"])):
+        kinds = {json.dumps(of(p.get(key) or setting_default(key)), sort_keys=True) for p in parts}
+        if len(kinds) > 1:
+            print(f"merge_cartpole_results: the parts differ in {key} ({', '.join(sorted(kinds))}); not merged",
+                  file=sys.stderr)
+            return 2
     meta = {**parts[0], "command": " && ".join(p["command"] for p in parts),
             "algos": [a for p in parts for a in p["algos"]],
             "wall_time_s": round(sum(p["wall_time_s"] for p in parts), 3),

@@ -14,7 +14,7 @@ from reil.bench import cartpole as bench
 from reil.bench import report
 from reil.interaction.online import OnlineLearner
 from reil.interaction.train import make_learner, new_run, train
-from reil.supervisors.cartpole import DGoodSupervisor, in_d_good, make_d_good
+from reil.supervisors.cartpole import DGoodSupervisor, expert_path, expert_record, in_d_good, make_d_good
 
 
 def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None, d_good=None):
@@ -125,6 +125,8 @@ def test_bench_writes_results_table_and_figure(tmp_path):
     assert {"command", "machine", "wall_time_s"} <= set(res["meta"])
     assert res["meta"]["supervisor"] == {"d_good": "spec", "handback": 1.0}  # SPEC 3's rule by default
     assert "Not the SPEC 3 protocol" not in (out / report.TABLE_FILE).read_text()
+    assert res["meta"]["expert"] == expert_record()  # the shipped expert, by path and hash
+    assert "Not the shipped expert" not in (out / report.TABLE_FILE).read_text()
     assert len(res["runs"]) == 4
     for r in res["runs"]:
         assert {"algo", "seed", "success", "supervised_steps", "env_steps", "episodes", "wall_time_s"} <= set(r)
@@ -226,6 +228,40 @@ def test_a_crash_keeps_the_finished_algorithms_and_resume_runs_only_the_rest(tmp
     ran.clear()
     bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2"))
     assert ran == [] and "--resume keeps reil" in capsys.readouterr().err
+
+
+def test_another_expert_is_used_recorded_flagged_and_not_resumed_as_the_shipped_one(tmp_path, capsys):
+    from reil.models.policy import load_policy, save_policy
+
+    params, meta, act = load_policy(expert_path())
+    other = tmp_path / "other.msgpack"
+    # a mirrored expert: the output layer negated, so it pushes the other way wherever the shipped one pushes
+    mirrored = jax.tree.map(lambda w: w, params)
+    mirrored["params"]["MLP_0"]["TorchDense_2"] = jax.tree.map(lambda w: -w, params["params"]["MLP_0"]["TorchDense_2"])
+    save_policy(other, mirrored, dict(meta))
+    copy = tmp_path / "copy.msgpack"
+    copy.write_bytes(expert_path().read_bytes())
+    copy.with_suffix(".json").write_bytes(expert_path().with_suffix(".json").read_bytes())
+    out = tmp_path / "out"
+    bench.run(_bench_args(out, "--algos", "hg-dagger"))
+    shipped = json.loads((out / report.RESULTS_FILE).read_text())
+    bench.run(_bench_args(out, "--algos", "hg-dagger", "--resume", "--expert", str(copy)))
+    assert "--resume keeps hg-dagger" in capsys.readouterr().err  # the same bytes are the same expert
+    bench.run(_bench_args(out, "--algos", "hg-dagger", "--resume", "--expert", str(other)))
+    assert "runs hg-dagger again: expert differ" in capsys.readouterr().err
+    res = json.loads((out / report.RESULTS_FILE).read_text())
+    assert res["meta"]["expert"]["sha256"] == expert_record(other)["sha256"] != expert_record()["sha256"]
+    assert "Not the shipped expert" in (out / report.TABLE_FILE).read_text()
+    assert shipped["meta"]["expert"]["sha256"] == expert_record()["sha256"]
+    # the supervisor really drives with it: the same first take-over state, another action
+    kw = dict(chunk=30, overrides={"updates_per_step": 0}, keep_state=True)
+    a = seed_slice(bench.run_algo("hg-dagger", [0], 60, **kw)["state"].buffer.data, 0)
+    b = seed_slice(bench.run_algo("hg-dagger", [0], 60, expert=str(other), **kw)["state"].buffer.data, 0)
+    first = int(np.flatnonzero(np.asarray(a.f_demo) == 1)[0])
+    assert np.asarray(b.f_demo)[first] == 1 and np.array_equal(a.obs[first], b.obs[first])
+    assert np.abs(b.action[first] - a.action[first]).max() > 0.1
+    with pytest.raises(ValueError, match="no expert checkpoint"):
+        bench.run(_bench_args(tmp_path / "x", "--expert", str(tmp_path / "missing.msgpack")))
 
 
 def test_resume_refuses_a_file_that_is_not_a_results_file(tmp_path):

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -112,12 +113,25 @@ def test_expert_check_reports_balance_and_edge_recoveries():
     out = json.loads(r.stdout)
     assert out["trials"] == 4 and out["balanced_3000_steps"] == 4
     assert out["edge_trials"] == 200 and 150 <= out["edge_recovered"] <= 200
+    # the shipped expert balances the pole with the cart parked at the edge and hands back
+    # within 50 steps in only 42 of 100 such states (docs/results/cartpole)
+    assert out["parked_trials"] == 100 and 30 <= out["parked_handed_back_within_50"] <= 55
     # under the protocol's 0.2 noise on the supervisor's actions it still recovers them
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--noise", "0.2"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["noise"] == 0.2 and out["balanced_3000_steps"] == 4 and 150 <= out["edge_recovered"] <= 200
+
+
+def test_parked_handbacks_counts_states_brought_back_inside_d_good():
+    from reil.supervisors.recoverability import lqr_policy
+    from reil.supervisors.train_expert import parked_handbacks
+
+    # doing nothing leaves the cart drifting outwards: never back inside
+    assert parked_handbacks(lambda params, s: jnp.zeros(s.shape[:-1] + (1,)), None) == 0
+    # a controller that steers the cart to the centre brings every parked state back
+    assert parked_handbacks(lambda params, s: lqr_policy(s), None) == 100
 
 
 def test_expert_check_noise_is_really_added():

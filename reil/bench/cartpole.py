@@ -52,11 +52,14 @@ def add_arguments(p) -> None:
     p.add_argument("--handback", type=float, default=SPEC_RULE["handback"], metavar="SCALE",
                    help="the supervisor hands back once the state is inside D_good scaled by SCALE (default 1: "
                         "SPEC 3, the first step inside; below 1: hysteresis, a diagnostic of the protocol)")
+    p.add_argument("--expert", default=None, metavar="CHECKPOINT",
+                   help="the supervisor's expert (default: the shipped one; another is a diagnostic of the "
+                        "protocol, e.g. one made by `reil expert train cartpole --seed N --out CHECKPOINT`)")
     p.add_argument("--no-progress", action="store_true")
 
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
-                  success_len: int = SUCCESS_LEN, d_good=None):
+                  success_len: int = SUCCESS_LEN, d_good=None, expert=None):
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.bench.vector import ExpertSpec, Protocol
@@ -70,7 +73,7 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
         raise ValueError(f"{algo}: updates between episodes (epochs_per_episode) are not part of this benchmark")
     if budget < 1:
         raise ValueError(f"budget must be >= 1 environment step, got {budget}")
-    params, meta, _ = load_policy(expert_path())
+    params, meta, _ = load_policy(expert if expert is not None else expert_path())
     learner = Learner(config, obs_dim=4, act_dim=1, low=(-1.0,), high=(1.0,))
     if success_len < 1:
         raise ValueError(f"success_len must be >= 1, got {success_len}")
@@ -80,7 +83,7 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
              shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
-             keep_state: bool = False, d_good=None) -> dict:
+             keep_state: bool = False, d_good=None, expert=None) -> dict:
     """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
     timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
     from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
@@ -88,7 +91,7 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
     from reil.metrics.episode import cartpole_success
 
     seeds = [int(s) for s in seeds]
-    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good)
+    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good, expert)
     chunk = max(1, min(chunk, budget))
     n_chunks = -(-budget // chunk)
     t0 = time.perf_counter()
@@ -196,7 +199,7 @@ def _machine() -> dict:
 def run(args) -> dict:
     from reil.bench import report
     from reil.cli.common import parse_overrides
-    from reil.supervisors.cartpole import make_d_good
+    from reil.supervisors.cartpole import expert_record, make_d_good
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     if not algos:
@@ -207,14 +210,15 @@ def run(args) -> dict:
     overrides = parse_overrides(args.set)
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
     d_good = make_d_good(**supervisor)
+    expert = expert_record(args.expert)
     for a in algos:  # validate every name before the first long run
-        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good)
+        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good, expert=args.expert)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     previous = report.read_results(out) if args.resume else None
     settings = {"seeds": seeds, "budget": args.budget, "success_len": args.success_len,
-                "shared_step": not args.per_seed_step, "supervisor": supervisor}
+                "shared_step": not args.per_seed_step, "supervisor": supervisor, "expert": expert}
     reused = _reusable(previous, algos, settings, overrides)
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
 
@@ -228,7 +232,8 @@ def run(args) -> dict:
                 ta = time.perf_counter()
                 results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
                                         shared_step=not args.per_seed_step, success_len=args.success_len,
-                                        compact=not args.no_compact, progress=progress, d_good=d_good))
+                                        compact=not args.no_compact, progress=progress, d_good=d_good,
+                                        expert=args.expert))
                 results[-1].update(settings, wall_s=round(time.perf_counter() - ta, 3))
             # after every algorithm: a crash or Ctrl-C later loses only the algorithm then running
             files = _write(out, args, overrides, results, kept, previous, time.perf_counter() - t0,
@@ -244,9 +249,15 @@ def run(args) -> dict:
 
 
 PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
-                 "seeds", "budget", "success_len", "shared_step", "supervisor", "wall_s", "command")
-# what a results file written before a setting existed was run with
-SETTING_DEFAULTS = {"supervisor": SPEC_RULE}
+                 "seeds", "budget", "success_len", "shared_step", "supervisor", "expert", "wall_s", "command")
+
+
+def setting_default(key: str):
+    """What a results file written before a setting existed was run with: SPEC 3's rule and
+    the shipped expert (unchanged since the first table)."""
+    from reil.supervisors.cartpole import expert_record
+
+    return {"supervisor": SPEC_RULE, "expert": expert_record()}.get(key)
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,
@@ -266,7 +277,7 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
             "seeds": results[0]["seeds"], "algos": [r["algo"] for r in results],
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
             "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
-            "success_len": args.success_len, "supervisor": results[0]["supervisor"],
+            "success_len": args.success_len, "supervisor": results[0]["supervisor"], "expert": results[0]["expert"],
             "compact": not args.no_compact, "per_algo": per_algo}
     return report.write_all(out, [r for res in results for r in res["runs"]] + kept, meta)
 
@@ -290,9 +301,11 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         if pa is None or not runs:
             continue
         mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
-        theirs = {**{k: pa.get(k, meta.get(k, SETTING_DEFAULTS.get(k))) for k in settings},
+        theirs = {**{k: pa.get(k, meta.get(k, setting_default(k))) for k in settings},
                   "config": pa.get("config")}
-        differ = [k for k in mine if theirs[k] != mine[k]]
+        # the same expert is the same checkpoint bytes, wherever the file lies
+        same = {"expert": lambda a, b: (a or {}).get("sha256") == (b or {}).get("sha256")}
+        differ = [k for k in mine if not same.get(k, lambda a, b: a == b)(theirs[k], mine[k])]
         if differ:
             print(f"reil bench cartpole: --resume runs {a} again: {', '.join(differ)} differ from the {RESULTS_FILE} in "
                   f"--out", file=sys.stderr)

@@ -91,14 +91,20 @@ def welch_tests(runs: list[dict]) -> list[dict]:
     return out
 
 
-def _protocol_note(supervisor: dict | None) -> list[str]:
-    """A table made with another supervisor rule than SPEC 3's says so at its top."""
-    from reil.supervisors.cartpole import SPEC_RULE
+def _protocol_note(meta: dict) -> list[str]:
+    """A table made with another supervisor rule than SPEC 3's, or another expert than the
+    shipped one, says so at its top."""
+    from reil.supervisors.cartpole import SPEC_RULE, expert_record
 
-    if not supervisor or supervisor == SPEC_RULE:
-        return []
-    return [f"**Not the SPEC 3 protocol** (a diagnostic): the supervisor's `D_good` is the {supervisor['d_good']!r} "
-            f"set and it hands back inside `D_good` scaled by {supervisor['handback']}.", ""]
+    notes = []
+    supervisor, expert = meta.get("supervisor"), meta.get("expert")
+    if supervisor and supervisor != SPEC_RULE:
+        notes.append(f"**Not the SPEC 3 protocol** (a diagnostic): the supervisor's `D_good` is the "
+                     f"{supervisor['d_good']!r} set and it hands back inside `D_good` scaled by {supervisor['handback']}.")
+    if expert and expert.get("sha256") != expert_record()["sha256"]:
+        notes.append(f"**Not the shipped expert** (a diagnostic): the supervisor's expert is `{expert['path']}` "
+                     f"(SHA-256 {expert['sha256'][:12]}...).")
+    return [line for n in notes for line in (n, "")]
 
 
 def table_md(runs: list[dict], meta: dict) -> str:
@@ -106,7 +112,7 @@ def table_md(runs: list[dict], meta: dict) -> str:
     lines = ["# Simulated CartPole results (`reil bench cartpole`)", "",
              f"Command: `{meta.get('command', '')}`  ", f"Budget {meta.get('budget')} environment steps per run; "
              f"total wall time {meta.get('wall_time_s')} s.", "",
-             *_protocol_note(meta.get("supervisor")),
+             *_protocol_note(meta),
              "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
              "Paper: Table \"Simulated Cartpole Results\".", "",
              "| algorithm | supervised steps (ours) | success (ours) | supervised steps (paper) | success (paper) "

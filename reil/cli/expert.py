@@ -44,7 +44,8 @@ def _train(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import EDGE_TRIALS, balance_successes, recoveries
+    from reil.supervisors.train_expert import (EDGE_TRIALS, PARKED_TRIALS, PARKED_WITHIN, balance_successes,
+                                               parked_handbacks, recoveries)
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
@@ -58,5 +59,8 @@ def _check(args) -> int:
     ok = balance_successes(act_fn, params, args.trials, noise_std=args.noise)
     # the take-over states: how often the supervisor itself can still save the pole from there
     print(json.dumps({"trials": args.trials, "noise": args.noise, "balanced_3000_steps": ok,
-                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, noise_std=args.noise)}))
+                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, noise_std=args.noise),
+                      # how promptly it hands back where an agent parks the cart at the edge (deterministic)
+                      "parked_trials": PARKED_TRIALS,
+                      f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params)}))
     return 0

@@ -74,6 +74,17 @@ def expert_path(name: str = EXPERT_NAME) -> Path:
     return Path(str(resources.files("reil.supervisors") / "experts" / f"{name}.msgpack"))
 
 
+def expert_record(path: str | Path | None = None) -> dict:
+    """How results record the supervisor's expert: its checkpoint's path and SHA-256 (the hash
+    decides whether two runs had the same expert). None: the shipped one."""
+    import hashlib
+
+    path = Path(path) if path is not None else expert_path()
+    if not path.is_file():
+        raise ValueError(f"no expert checkpoint at {path}")
+    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
 class ExpertPolicy:
     """A deterministic MLP actor loaded from a checkpoint written by `save_policy`."""
 

@@ -63,8 +63,10 @@ def pole_lost(states, max_steps: int = 60) -> np.ndarray:
     The angle's dynamics do not depend on the cart's position or speed, and the angular
     acceleration falls monotonically with the force pushing the cart under the pole. So full
     force toward the lean gives, step by step, the smallest possible angle and angular speed
-    (a comparison argument on the Euler step) until the pole turns back: if the pole passes
-    15 degrees before turning back under full force, it does so under every action sequence.
+    until the pole turns back: by induction on the Euler step, since below 15 degrees the next
+    angular speed grows with the angle (gravity) and with the angular speed. If the pole passes
+    15 degrees before turning back under full force, it does so under every action sequence
+    (`tests/test_recoverability.py` checks this against 4,000 random force sequences).
     """
     s = jnp.asarray(states, jnp.float32)
     push = jnp.sign(s[..., 2:3])

@@ -24,7 +24,7 @@ from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
 from reil.supervisors.base import Supervisor
-from reil.supervisors.recoverability import steps_up
+from reil.supervisors.recoverability import rollout, steps_up
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
                   updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
@@ -90,6 +90,23 @@ def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, h
     lengths = balance_lengths(act_fn, params, jnp.asarray(s, jnp.float32), horizon,
                               _noise(noise_std, seed, horizon, n_trials))
     return int(jnp.sum(lengths >= horizon))
+
+
+PARKED_TRIALS, PARKED_WITHIN = 100, 50
+
+
+def parked_handbacks(act_fn, params, n_trials: int = PARKED_TRIALS, seed: int = 2024, within: int = PARKED_WITHIN) -> int:
+    """Of `n_trials` states with the cart stopped just outside D_good (|x| 2.0-2.05, drifting
+    outwards at up to 0.2 m/s, the pole upright), how many the deterministic policy brings back
+    inside D_good within `within` steps. This is where agents leave D_good in episodes they
+    otherwise balance; a supervisor that balances the pole there but leaves the cart at the
+    edge never hands back (SPEC 3 hands back on the first step inside)."""
+    rng = np.random.default_rng(seed)
+    sign = rng.choice([-1.0, 1.0], n_trials)
+    s = np.stack([sign * rng.uniform(2.0, 2.05, n_trials), sign * rng.uniform(0.0, 0.2, n_trials),
+                  rng.uniform(-0.02, 0.02, n_trials), rng.uniform(-0.1, 0.1, n_trials)], axis=1)
+    _, back = rollout(lambda x, t: act_fn(params, x), jnp.asarray(s, jnp.float32), within)
+    return int(jnp.sum(back <= within))
 
 
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
