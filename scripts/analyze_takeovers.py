@@ -58,6 +58,8 @@ def summarize(paths):
                      "supervised_in_lost_falls": sum(s["len"] for s in fell if not s["savable"]),
                      "supervised_in_savable_falls": sum(s["len"] for s in fell if s["savable"]),
                      "supervised_in_recoveries": sum(s["len"] for s in rec),
+                     # the cart at the edge of the track (|x| >= 2 alone triggered it), pole kept up
+                     "supervised_in_cart_edge_recoveries": sum(s["len"] for s in rec if list(s["why"]) == [0]),
                      "recoveries_compared": len(quick), "of_those_supervised": sum(s["len"] for s in quick),
                      "of_those_expert_back": sum(s["expert_back"] for s in quick),
                      "of_those_fastest_back": sum(s["fastest_back"] for s in quick)})
