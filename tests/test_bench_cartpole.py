@@ -5,6 +5,7 @@ vectorised side is `reil.bench.cartpole.run_algo`, seeds batched with `vmap`.
 """
 import argparse
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -270,3 +271,27 @@ def test_resume_refuses_a_file_that_is_not_a_results_file(tmp_path):
     (out / report.RESULTS_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="is not a results file"):
         bench.run(_bench_args(out, "--algos", "reil", "--resume"))
+
+
+def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path):
+    import subprocess
+    import sys
+
+    from reil.models.policy import load_policy, save_policy
+
+    params, meta, _ = load_policy(expert_path())
+    other = tmp_path / "other.msgpack"
+    save_policy(other, jax.tree.map(lambda w: 0.5 * w, params), dict(meta))
+    bench.run(_bench_args(tmp_path / "a", "--algos", "hg-dagger"))
+    bench.run(_bench_args(tmp_path / "b", "--algos", "hg-dagger", "--expert", str(other)))
+    scripts = Path(__file__).resolve().parents[1] / "scripts"
+    script = lambda name, *a: subprocess.run([sys.executable, str(scripts / name), *map(str, a)],  # noqa: E731
+                                             capture_output=True, text=True, timeout=120)
+    r = script("merge_cartpole_results.py", tmp_path / "m", tmp_path / "a", tmp_path / "b")
+    assert r.returncode == 2 and "differ in expert" in r.stderr and not (tmp_path / "m").exists()
+    r = script("compare_cartpole_results.py", tmp_path / "a", tmp_path / "b")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)["hg-dagger"]
+    assert out["seeds"] == [0, 1] and out["a"]["n"] == out["b"]["n"] == 2
+    assert out["a"]["expert"]["sha256"] == expert_record()["sha256"] != out["b"]["expert"]["sha256"]
+    assert set(out["welch_b_vs_a"]) == {"t", "p"}
