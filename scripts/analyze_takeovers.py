@@ -25,13 +25,14 @@ from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.interaction.train import make_learner
-from reil.supervisors.cartpole import D_GOOD_SETS, DGoodSupervisor, make_d_good
+from reil.supervisors.cartpole import D_GOOD_SETS, DGoodSupervisor, ExpertPolicy, expert_record, make_d_good
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--d-good", default="spec", choices=tuple(D_GOOD_SETS))
 ap.add_argument("--handback", type=float, default=1.0)
 ap.add_argument("--max-steps", type=int, default=12000)
 ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--expert", default=None, metavar="CHECKPOINT", help="the supervisor's expert (default: the shipped one)")
 ap.add_argument("--oracle", action="store_true", help="could any controller have saved each take-over state?")
 ap.add_argument("--json", help="write every take-over (and the oracle's answers) to this file")
 ap.add_argument("--summarize", nargs="+", metavar="JSON", help="sum up --oracle --json files of several seeds; runs nothing")
@@ -42,10 +43,13 @@ def summarize(paths):
     """Per seed and in all: where the supervised steps of the runs in `paths` went."""
     from reil.supervisors.recoverability import NEVER
 
-    rows = []
+    from reil.supervisors.cartpole import expert_record
+
+    rows, experts = [], []
     for path in paths:
         with open(path) as fh:
             run = json.load(fh)
+        experts.append(run.get("expert") or expert_record())  # files from before held the shipped one
         t = run["takeovers"]
         if t and "fastest_back" not in t[0]:
             raise SystemExit(f"{path}: made without --oracle (or before it reported hand-backs)")
@@ -67,6 +71,7 @@ def summarize(paths):
     total = {k: sum(r[k] for r in rows) for k in keys}
     mean = {k: round(total[k] / len(rows), 1) for k in keys}
     print(json.dumps({"seeds": [r["seed"] for r in rows], "successes": sum(r["success"] for r in rows),
+                      "experts": sorted({e["sha256"][:12] for e in experts}),
                       "total": total, "mean_per_seed": mean, "per_seed": rows}, indent=1))
 
 
@@ -79,7 +84,7 @@ bounds = np.array([d.x, d.x_dot, d.theta, d.theta_dot])
 env = gym.make("reil/ContinuousCartPole-v0")
 c = make_config("reil")
 on = OnlineLearner(make_learner(c, env), args.seed)
-sup, noise = DGoodSupervisor(d_good=d), StepNoise(args.seed, 1)
+sup, noise = DGoodSupervisor(ExpertPolicy(args.expert), d_good=d), StepNoise(args.seed, 1)
 segs, g, ep, success = [], 0, 0, False
 while g < args.max_steps and not success:
     e = run_episode(env, on.policy, sup, seed=episode_seed(args.seed, ep), noise=noise, noise_std=c.exploration_noise,
@@ -132,5 +137,6 @@ if args.oracle:
           f" {sum(s['expert_back'] for s in rec)}, fastest safe hand-back found {sum(s['fastest_back'] for s in rec)}")
 if args.json:
     with open(args.json, "w") as fh:
-        json.dump({"seed": args.seed, "rule": d._asdict(), "success": bool(success), "episodes": ep, "steps": g,
+        json.dump({"seed": args.seed, "rule": d._asdict(), "expert": expert_record(args.expert),
+                   "success": bool(success), "episodes": ep, "steps": g,
                    "takeovers": segs}, fh, indent=1)
