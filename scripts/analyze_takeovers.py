@@ -25,7 +25,8 @@ from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.interaction.train import make_learner
-from reil.supervisors.cartpole import D_GOOD_SETS, DGoodSupervisor, ExpertPolicy, expert_record, make_d_good
+from reil.supervisors.cartpole import (D_GOOD_SETS, DGoodSupervisor, ExpertPolicy, expert_key, expert_record,
+                                    make_d_good)
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--d-good", default="spec", choices=tuple(D_GOOD_SETS))
@@ -41,15 +42,13 @@ args = ap.parse_args()
 
 def summarize(paths):
     """Per seed and in all: where the supervised steps of the runs in `paths` went."""
-    from reil.supervisors.recoverability import NEVER
-
-    from reil.supervisors.cartpole import expert_record
+    from reil.supervisors.recoverability import HORIZON, NEVER
 
     rows, experts = [], []
     for path in paths:
         with open(path) as fh:
             run = json.load(fh)
-        experts.append(run.get("expert") or expert_record())  # files from before held the shipped one
+        experts.append(expert_key(run.get("expert")))
         t = run["takeovers"]
         if t and "fastest_back" not in t[0]:
             raise SystemExit(f"{path}: made without --oracle (or before it reported hand-backs)")
@@ -57,7 +56,10 @@ def summarize(paths):
         rec = [s for s in t if not s["fail_in"]]
         quick = [s for s in rec if s["fastest_back"] < NEVER and s["expert_back"] < NEVER]
         rows.append({"seed": run["seed"], "success": run["success"], "episodes": run["episodes"], "steps": run["steps"],
-                     "takeovers": len(t), "supervised": sum(s["len"] for s in t), "falls": len(fell),
+                     "takeovers": len(t), "supervised": sum(s["len"] for s in t),
+                     "savable": sum(s["savable"] for s in t),
+                     "savable_kept_up_by_expert": sum(s["savable"] and s["expert"] >= HORIZON for s in t),
+                     "falls": len(fell),
                      "falls_savable": sum(s["savable"] for s in fell), "falls_pole_lost": sum(s["pole_lost"] for s in fell),
                      "supervised_in_lost_falls": sum(s["len"] for s in fell if not s["savable"]),
                      "supervised_in_savable_falls": sum(s["len"] for s in fell if s["savable"]),
@@ -71,7 +73,7 @@ def summarize(paths):
     total = {k: sum(r[k] for r in rows) for k in keys}
     mean = {k: round(total[k] / len(rows), 1) for k in keys}
     print(json.dumps({"seeds": [r["seed"] for r in rows], "successes": sum(r["success"] for r in rows),
-                      "experts": sorted({e["sha256"][:12] for e in experts}),
+                      "experts": sorted({k[:12] for k in experts}),
                       "total": total, "mean_per_seed": mean, "per_seed": rows}, indent=1))
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from reil.bench import report
 from reil.bench.cartpole import setting_default
+from reil.supervisors.cartpole import expert_key
 
 
 def main(argv: list[str]) -> int:
@@ -23,8 +24,9 @@ def main(argv: list[str]) -> int:
         runs += r["runs"]
         parts.append(r["meta"])
     # one table, one protocol: parts made with another supervisor rule or expert do not mix
-    for key, of in (("supervisor", lambda m: m), ("expert", lambda m: m["sha256"])):
-        kinds = {json.dumps(of(p.get(key) or setting_default(key)), sort_keys=True) for p in parts}
+    # one table, one protocol: parts made with another supervisor rule or expert do not mix
+    for key, of in (("supervisor", lambda m: m or setting_default("supervisor")), ("expert", expert_key)):
+        kinds = {json.dumps(of(p.get(key)), sort_keys=True) for p in parts}
         if len(kinds) > 1:
             print(f"merge_cartpole_results: the parts differ in {key} ({', '.join(sorted(kinds))}); not merged",
                   file=sys.stderr)

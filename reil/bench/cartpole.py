@@ -255,9 +255,11 @@ PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "c
 def setting_default(key: str):
     """What a results file written before a setting existed was run with: SPEC 3's rule and
     the shipped expert (unchanged since the first table)."""
-    from reil.supervisors.cartpole import expert_record
+    if key == "expert":
+        from reil.supervisors.cartpole import expert_record
 
-    return {"supervisor": SPEC_RULE, "expert": expert_record()}.get(key)
+        return expert_record()
+    return {"supervisor": SPEC_RULE}.get(key)
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,
@@ -294,6 +296,7 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         return {}
     from reil.algorithms.config import make_config
     from reil.bench.report import RESULTS_FILE
+    from reil.supervisors.cartpole import same_expert
 
     meta, out = previous["meta"], {}
     for a in algos:
@@ -303,8 +306,7 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
         theirs = {**{k: pa.get(k, meta.get(k, setting_default(k))) for k in settings},
                   "config": pa.get("config")}
-        # the same expert is the same checkpoint bytes, wherever the file lies
-        same = {"expert": lambda a, b: (a or {}).get("sha256") == (b or {}).get("sha256")}
+        same = {"expert": same_expert}
         differ = [k for k in mine if not same.get(k, lambda a, b: a == b)(theirs[k], mine[k])]
         if differ:
             print(f"reil bench cartpole: --resume runs {a} again: {', '.join(differ)} differ from the {RESULTS_FILE} in "

@@ -85,6 +85,16 @@ def expert_record(path: str | Path | None = None) -> dict:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
+def expert_key(record: dict | None) -> str:
+    """An expert's identity in results: its checkpoint's SHA-256, wherever the file lies. None
+    (a results file from before experts were recorded) is the shipped one."""
+    return (record or expert_record())["sha256"]
+
+
+def same_expert(a: dict | None, b: dict | None) -> bool:
+    return expert_key(a) == expert_key(b)
+
+
 class ExpertPolicy:
     """A deterministic MLP actor loaded from a checkpoint written by `save_policy`."""
 

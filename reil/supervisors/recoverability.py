@@ -52,6 +52,11 @@ def rollout(policy, states, horizon: int, xs=None, d: DGood = SPEC_D_GOOD):
     return n, back
 
 
+def _safe_back(up, back, horizon):
+    """A hand-back step counts only where the controller also keeps the state up for `horizon`."""
+    return jnp.where(up >= horizon, back, NEVER)
+
+
 def steps_up(policy, states, horizon: int, xs=None):
     """The steps each state stays up under `policy` (`rollout`'s first answer)."""
     return rollout(policy, states, horizon, xs)[0]
@@ -111,7 +116,7 @@ def _full_force_then(states, tail, horizon, d):
 
     up, back = jax.vmap(jax.vmap(jax.vmap(one, (None, None, 0)), (None, 0, None)), (0, None, None))(states, ks, signs)
     up, back = up.reshape(states.shape[0], -1), back.reshape(states.shape[0], -1)
-    return jnp.max(up, axis=1), jnp.min(jnp.where(up >= horizon, back, NEVER), axis=1)
+    return jnp.max(up, axis=1), jnp.min(_safe_back(up, back, horizon), axis=1)
 
 
 def _search(s0, key, tail, horizon):
@@ -142,8 +147,8 @@ def _cheap(expert_act, expert_params, states, horizon, d):
     up_l, back_l = rollout(lqr_policy, states, horizon, d=d)
     up_fe, back_fe = _full_force_then(states, expert, horizon, d)
     up_fl, back_fl = _full_force_then(states, lqr_policy, horizon, d)
-    safe = lambda up, back: jnp.where(up >= horizon, back, NEVER)  # noqa: E731
-    fastest = jnp.minimum(jnp.minimum(safe(up_e, back_e), safe(up_l, back_l)), jnp.minimum(back_fe, back_fl))
+    fastest = jnp.minimum(jnp.minimum(_safe_back(up_e, back_e, horizon), _safe_back(up_l, back_l, horizon)),
+                          jnp.minimum(back_fe, back_fl))
     return {"expert": up_e, "lqr": up_l, "full_force_then_expert": up_fe, "full_force_then_lqr": up_fl,
             "expert_back": back_e, "fastest_back": fastest}
 
