@@ -24,7 +24,6 @@ def main(argv: list[str]) -> int:
         runs += r["runs"]
         parts.append(r["meta"])
     # one table, one protocol: parts made with another supervisor rule or expert do not mix
-    # one table, one protocol: parts made with another supervisor rule or expert do not mix
     for key, of in (("supervisor", lambda m: m or setting_default("supervisor")), ("expert", expert_key)):
         kinds = {json.dumps(of(p.get(key)), sort_keys=True) for p in parts}
         if len(kinds) > 1:
@@ -33,12 +32,15 @@ def main(argv: list[str]) -> int:
             return 2
     meta = {**parts[0], "command": " && ".join(p["command"] for p in parts),
             "algos": [a for p in parts for a in p["algos"]],
+            # the parts' times added up: how they overlapped (by hand, on other cores) is not recorded
             "wall_time_s": round(sum(p["wall_time_s"] for p in parts), 3),
+            "core_time_s": round(sum(p.get("core_time_s", p["wall_time_s"]) for p in parts), 3),
             # each part's seeds and budget go with its algorithms (parts may differ in seeds)
             "per_algo": {k: {"seeds": p["seeds"], "budget": p["budget"], "command": p["command"], **v}
                          for p in parts for k, v in p["per_algo"].items()},
             "seeds_per_algo": {a: len(p["seeds"]) for p in parts for a in p["algos"]},
             "merged_from": [str(d) for d in dirs]}
+    meta.pop("jobs", None)  # the parts' own; the merged table was not one invocation
     out.mkdir(parents=True, exist_ok=True)
     for p in report.write_all(out, runs, meta):
         print(p)

@@ -295,3 +295,45 @@ def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path
     assert out["seeds"] == [0, 1] and out["a"]["n"] == out["b"]["n"] == 2
     assert out["a"]["expert"]["sha256"] == expert_record()["sha256"] != out["b"]["expert"]["sha256"]
     assert set(out["welch_b_vs_a"]) == {"t", "p"}
+
+
+def test_jobs_run_algorithms_side_by_side_with_the_numbers_of_one_process(tmp_path):
+    """`--jobs 2`: each algorithm in its own pinned worker process (spawned), the same runs as
+    `--jobs 1` in this process, bit for bit (learning on, so any difference in what a worker is
+    given would show)."""
+    def args(out, jobs):
+        p = argparse.ArgumentParser()
+        bench.add_arguments(p)
+        return p.parse_args(["--seeds", "2", "--algos", "reil,hg-dagger", "--budget", "150", "--chunk", "50",
+                             "--success-len", "40", "--out", str(out), "--no-progress", "--jobs", str(jobs)])
+
+    bench.run(args(tmp_path / "one", 1))
+    bench.run(args(tmp_path / "two", 2))
+    one, two = (json.loads((tmp_path / d / report.RESULTS_FILE).read_text()) for d in ("one", "two"))
+    strip = lambda runs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in runs]  # noqa: E731
+    assert [r["algo"] for r in two["runs"]] == ["reil"] * 2 + ["hg-dagger"] * 2  # --algos order, not finish order
+    assert strip(two["runs"]) == strip(one["runs"])
+    assert any(r["supervised_steps"] for r in one["runs"])  # the supervisor acted: the runs are not trivial
+    assert two["meta"]["jobs"] == 2 and two["meta"]["complete"] is True
+    for a in ("reil", "hg-dagger"):
+        assert two["meta"]["per_algo"][a]["config"] == one["meta"]["per_algo"][a]["config"]
+    assert two["meta"]["core_time_s"] == pytest.approx(sum(v["wall_s"] for v in two["meta"]["per_algo"].values()))
+    assert "up to 2 algorithms at a time" in (tmp_path / "two" / report.TABLE_FILE).read_text()
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_an_algorithm_that_fails_does_not_cost_the_others_their_runs(tmp_path, capsys, jobs):
+    # r_int = -1e38 (allowed: below min(R_task) / (1 - gamma)) overflows the critics' squared
+    # error at the first take-over: ReIL stops with a NaN error, HG-DAgger (no critic) runs on
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="reil failed .*NaN"):
+        bench.run(_bench_args(out, "--algos", "reil,hg-dagger", "--set", "updates_per_step=50",
+                              "--set", "r_int=-1e38", "--jobs", str(jobs)))
+    assert "reil failed: RuntimeError" in capsys.readouterr().err
+    res = json.loads((out / report.RESULTS_FILE).read_text())
+    assert res["meta"]["complete"] is False and [r["algo"] for r in res["runs"]] == ["hg-dagger"] * 2
+
+
+def test_jobs_must_be_positive(tmp_path):
+    with pytest.raises(ValueError, match="--jobs must be >= 1"):
+        bench.run(_bench_args(tmp_path / "x", "--jobs", "0"))

@@ -1,9 +1,11 @@
 """CartPole table of the paper (SPEC 3): every algorithm x seed, seeds vectorised in one process.
 
 `reil bench cartpole [--seeds 20] [--algos reil,reil-only-rl,hg-dagger,iarl] [--out DIR]
-[--budget 50000]` runs the online protocol of `reil train cartpole` for all seeds of an algorithm
-at once (`reil.bench.vector`: `vmap` over seeds, `lax.scan` over environment steps and over the
-U/S updates), in chunks of `--chunk` steps, until every run has succeeded or used its budget.
+[--budget 50000] [--jobs N]` runs the online protocol of `reil train cartpole` for all seeds of an
+algorithm at once (`reil.bench.vector`: `vmap` over seeds, `lax.scan` over environment steps and
+over the U/S updates), in chunks of `--chunk` steps, until every run has succeeded or used its
+budget. With `--jobs N` up to N algorithms run side by side, each in a worker process pinned to
+its own core (`reil.bench.parallel`).
 It writes `results.json`, `table.md` and `supervised_vs_performance.png` to `--out`
 (`reil.bench.report`) and prints a compact summary.
 """
@@ -55,6 +57,10 @@ def add_arguments(p) -> None:
     p.add_argument("--expert", default=None, metavar="CHECKPOINT",
                    help="the supervisor's expert (default: the shipped one; another is a diagnostic of the "
                         "protocol, e.g. one made by `reil expert train cartpole --seed N --out CHECKPOINT`)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="run up to N algorithms at once, each in its own process pinned to one core (default 1: "
+                        "one after the other in this process); an algorithm's seeds always share one process, so "
+                        "the results are those of --jobs 1")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -206,6 +212,8 @@ def run(args) -> dict:
         raise ValueError("--algos is empty")
     if args.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     overrides = parse_overrides(args.set)
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
@@ -222,22 +230,33 @@ def run(args) -> dict:
     reused = _reusable(previous, algos, settings, overrides)
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
 
+    todo = [a for a in algos if a not in reused]
+    work = {"seeds": seeds, "budget": args.budget, "chunk": args.chunk, "overrides": overrides,
+            "shared_step": not args.per_seed_step, "success_len": args.success_len,
+            "compact": not args.no_compact, "d_good": d_good, "expert": args.expert}
     t0 = time.perf_counter()
-    results: list[dict] = []
-    with _progress(not args.no_progress, args.budget, [a for a in algos if a not in reused]) as progress:
-        for a in algos:
-            if a in reused:
-                results.append(reused[a])
-            else:
-                ta = time.perf_counter()
-                results.append(run_algo(a, seeds, args.budget, chunk=args.chunk, overrides=overrides,
-                                        shared_step=not args.per_seed_step, success_len=args.success_len,
-                                        compact=not args.no_compact, progress=progress, d_good=d_good,
-                                        expert=args.expert))
-                results[-1].update(settings, wall_s=round(time.perf_counter() - ta, 3))
-            # after every algorithm: a crash or Ctrl-C later loses only the algorithm then running
-            files = _write(out, args, overrides, results, kept, previous, time.perf_counter() - t0,
-                           complete=a == algos[-1])
+    done, failed, files = dict(reused), {}, []
+
+    def write():
+        # after every algorithm: a crash or Ctrl-C later loses only the algorithms then running
+        return _write(out, args, overrides, [done[a] for a in algos if a in done], kept, previous,
+                      time.perf_counter() - t0, complete=len(done) == len(algos))
+
+    with _progress(not args.no_progress, args.budget, todo) as progress:
+        if not todo:
+            files = write()
+        for a, res in _run_algos(todo, work, args.jobs, progress):
+            if isinstance(res, BaseException):
+                # one algorithm's failure (a NaN loss, say) does not cost the others their runs
+                failed[a] = res
+                print(f"reil bench cartpole: {a} failed: {type(res).__name__}: {res}", file=sys.stderr, flush=True)
+                continue
+            done[a] = {**res, **settings}
+            files = write()
+    if failed:
+        raise RuntimeError(f"{', '.join(failed)} failed (the other algorithms' results are in {out}): "
+                           + "; ".join(f"{a}: {e}" for a, e in failed.items())) from next(iter(failed.values()))
+    results = [done[a] for a in algos]
     runs = [r for res in results for r in res["runs"]]
     summary = report.summary(runs)
     return {"out": str(out), "wall_time_s": round(time.perf_counter() - t0, 3), "budget": args.budget,
@@ -246,6 +265,38 @@ def run(args) -> dict:
                                                       "env_steps_mean")} for a in algos},
             "timing": {r["algo"]: {k: r[k] for k in ("compile_s", "run_s", "steps_run")} for r in results},
             "files": files}
+
+
+# Single-core seconds of each algorithm's 20 seeds in the committed table (docs/results/cartpole):
+# with --jobs the longest start first, so that the last to finish is not a long one started late.
+RELATIVE_COST = {"reil-only-rl": 5500, "iarl": 3630, "reil": 3570, "hg-dagger": 2370}
+
+
+def _run_algos(todo: list[str], work: dict, jobs: int, progress):
+    """Yield `(algo, result or exception)` for every algorithm of `todo` as it finishes: one after
+    the other in this process (`jobs == 1`), or up to `jobs` at once in pinned worker processes."""
+    if jobs == 1:
+        for a in todo:
+            try:
+                yield a, _timed_run(a, work, progress)
+            except Exception as e:  # noqa: BLE001 - reported, and raised once the others have run
+                yield a, e
+        return
+    from reil.bench.parallel import run_pinned
+
+    order = sorted(todo, key=lambda a: -RELATIVE_COST.get(a, 0))
+    for (a, _), res in run_pinned(_worker, [(a, work) for a in order], jobs, progress):
+        yield a, res
+
+
+def _worker(item, report):
+    return _timed_run(*item, report)
+
+
+def _timed_run(algo: str, work: dict, progress) -> dict:
+    t = time.perf_counter()
+    res = run_algo(algo, progress=progress, **work)
+    return {**res, "wall_s": round(time.perf_counter() - t, 3)}
 
 
 PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
@@ -280,7 +331,10 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
             "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
             "success_len": args.success_len, "supervisor": results[0]["supervisor"], "expert": results[0]["expert"],
-            "compact": not args.no_compact, "per_algo": per_algo}
+            "compact": not args.no_compact, "jobs": args.jobs,
+            # with --jobs > 1 the algorithms overlap: their own times add up to more than the wall time
+            "core_time_s": round(sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in per_algo), 3),
+            "per_algo": per_algo}
     return report.write_all(out, [r for res in results for r in res["runs"]] + kept, meta)
 
 

@@ -107,11 +107,18 @@ def _protocol_note(meta: dict) -> list[str]:
     return [line for n in notes for line in (n, "")]
 
 
+def _jobs_note(meta: dict) -> str:
+    jobs = meta.get("jobs", 1)
+    if jobs <= 1:
+        return ""
+    return f", up to {jobs} algorithms at a time (their own times add up to {meta.get('core_time_s')} s)"
+
+
 def table_md(runs: list[dict], meta: dict) -> str:
     s, tests = summary(runs), welch_tests(runs)
     lines = ["# Simulated CartPole results (`reil bench cartpole`)", "",
              f"Command: `{meta.get('command', '')}`  ", f"Budget {meta.get('budget')} environment steps per run; "
-             f"total wall time {meta.get('wall_time_s')} s.", "",
+             f"total wall time {meta.get('wall_time_s')} s{_jobs_note(meta)}.", "",
              *_protocol_note(meta),
              "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
              "Paper: Table \"Simulated Cartpole Results\".", "",
