@@ -337,3 +337,16 @@ def test_an_algorithm_that_fails_does_not_cost_the_others_their_runs(tmp_path, c
 def test_jobs_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="--jobs must be >= 1"):
         bench.run(_bench_args(tmp_path / "x", "--jobs", "0"))
+
+
+def test_progress_in_a_log_file_has_a_line_per_algorithm(capsys):
+    # with --jobs two algorithms report in the same 30 s: neither may silence the other
+    with bench._progress(True, 100, ["reil", "iarl"]) as progress:
+        progress("reil", 10, 0, 2)
+        progress("iarl", 10, 0, 2)
+        progress("reil", 20, 0, 2)  # within LOG_EVERY_S of reil's last line: not printed
+        progress("reil", 30, 2, 2)  # but the end of an algorithm is
+    lines = capsys.readouterr().err.splitlines()
+    assert [ln.split("] ")[1] for ln in lines] == [
+        "reil: step 10/100 of the budget, 0/2 runs over", "iarl: step 10/100 of the budget, 0/2 runs over",
+        "reil: step 30/100 of the budget, 2/2 runs over"]

@@ -375,8 +375,8 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
 
 class _progress:
     """A rich bar per algorithm over the step budget on a terminal; in a log file (stderr not a
-    terminal, e.g. `nohup` or CI) a plain line at most every `LOG_EVERY_S` seconds and when an
-    algorithm finishes; a no-op when disabled."""
+    terminal, e.g. `nohup` or CI) a plain line per algorithm (they may run side by side,
+    `--jobs`) at most every `LOG_EVERY_S` seconds and when it finishes; a no-op when disabled."""
 
     LOG_EVERY_S = 30.0
 
@@ -390,7 +390,7 @@ class _progress:
             return None
         console = _stderr_console()
         if not console.is_terminal:
-            self.t0, self.last = time.perf_counter(), -self.LOG_EVERY_S
+            self.t0, self.last = time.perf_counter(), {}
             return self.log_line
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -407,8 +407,8 @@ class _progress:
 
     def log_line(self, algo: str, steps: int, done: int, n: int) -> None:
         now = time.perf_counter() - self.t0
-        if done == n or now - self.last >= self.LOG_EVERY_S:
-            self.last = now
+        if done == n or now - self.last.get(algo, -self.LOG_EVERY_S) >= self.LOG_EVERY_S:
+            self.last[algo] = now
             print(f"[{now:7.0f} s] {algo}: step {steps}/{self.budget} of the budget, {done}/{n} runs over",
                   file=sys.stderr, flush=True)
 
