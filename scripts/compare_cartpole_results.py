@@ -5,7 +5,8 @@ and a diagnostic made with another supervisor rule or expert, which do not merge
     python scripts/compare_cartpole_results.py docs/results/cartpole docs/results/cartpole/diagnostics/reil-expert-s2
 
 Prints JSON: for every algorithm in both (on the seeds both ran), success counts, supervised
-steps mean (std) over successful runs, mean episodes, and Welch's t-test B against A.
+steps mean (std) over successful runs, mean episodes, Welch's t-test B against A, and
+`identical_runs`: the seeds whose runs are the same episode for episode (a rerun's check).
 """
 import json
 import sys
@@ -14,6 +15,15 @@ from pathlib import Path
 from reil.bench import report
 from reil.bench.cartpole import setting_default
 from reil.metrics.stats import welch_t_test
+
+
+RECORD = ("success", "supervised_steps", "env_steps", "episodes", "episode_lengths", "episode_supervised_steps")
+
+
+def _record(res: dict, algo: str, seed: int) -> list:
+    """What a run did, episode by episode (its wall time aside)."""
+    run = next(r for r in res["runs"] if r["algo"] == algo and r["seed"] == seed)
+    return [run.get(k) for k in RECORD]
 
 
 def main(argv: list[str]) -> int:
@@ -40,6 +50,8 @@ def main(argv: list[str]) -> int:
                 "episodes_mean": s["episodes_mean"],
                 # files from before a setting was recorded were made with its default
                 **{k: res["meta"].get(k) or setting_default(k) for k in ("supervisor", "expert")}}
+        same = [sd for sd in sorted(seeds) if _record(a, algo, sd) == _record(b, algo, sd)]
+        out[algo]["identical_runs"] = {"n": len(same), "of": len(seeds), "seeds": same}
         out[algo]["welch_b_vs_a"] = welch_t_test([r["supervised_steps"] for r in sides["b"]],
                                                  [r["supervised_steps"] for r in sides["a"]])
     print(json.dumps(out, indent=1))

@@ -295,6 +295,8 @@ def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path
     assert out["seeds"] == [0, 1] and out["a"]["n"] == out["b"]["n"] == 2
     assert out["a"]["expert"]["sha256"] == expert_record()["sha256"] != out["b"]["expert"]["sha256"]
     assert set(out["welch_b_vs_a"]) == {"t", "p"}
+    r = script("compare_cartpole_results.py", tmp_path / "a", tmp_path / "a")  # a rerun's check: itself
+    assert json.loads(r.stdout)["hg-dagger"]["identical_runs"] == {"n": 2, "of": 2, "seeds": [0, 1]}
 
 
 def test_jobs_run_algorithms_side_by_side_with_the_numbers_of_one_process(tmp_path):
