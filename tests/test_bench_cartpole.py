@@ -352,3 +352,29 @@ def test_progress_in_a_log_file_has_a_line_per_algorithm(capsys):
     assert [ln.split("] ")[1] for ln in lines] == [
         "reil: step 10/100 of the budget, 0/2 runs over", "iarl: step 10/100 of the budget, 0/2 runs over",
         "reil: step 30/100 of the budget, 2/2 runs over"]
+
+
+def test_seed_groups_change_the_schedule_not_the_runs():
+    """`seed_group`: the batch computed in groups one after the other is cache blocking only.
+    Every run, state and counter equals the whole-batch computation bit for bit, also once a
+    group's runs are all over (it skips its updates) while the other group's go on."""
+    from reil.bench.vector import group_size
+
+    assert [group_size(n, 2) for n in (1, 2, 3, 4, 20)] == [1, 2, 3, 2, 2]
+    assert [group_size(n, 4) for n in (4, 5, 6, 8, 20)] == [4, 5, 3, 4, 4]
+    assert group_size(20, 0) == 20
+    # seeds 1 and 2 (the first group) succeed within 70 steps, seeds 0 and 3 run to the budget;
+    # no compaction, so the finished group stays in the batch
+    kw = dict(chunk=40, success_len=30, keep_state=True, compact=False)
+    whole = bench.run_algo("reil", [1, 2, 0, 3], 120, seed_group=0, **kw)
+    grouped = bench.run_algo("reil", [1, 2, 0, 3], 120, seed_group=2, **kw)
+    strip = lambda runs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in runs]  # noqa: E731
+    assert strip(grouped["runs"]) == strip(whole["runs"])
+    ends = [r["env_steps"] for r in whole["runs"]]
+    assert max(ends[:2]) <= 80 and min(ends[2:]) == 120, f"setup changed: {ends}"
+    for a, b in zip(jax.tree.leaves(grouped["state"]), jax.tree.leaves(whole["state"])):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(grouped["log"], whole["log"]):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="seed_group must be >= 0"):
+        bench.run_algo("reil", [0, 1], 10, seed_group=-1)

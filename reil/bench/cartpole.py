@@ -27,6 +27,7 @@ from reil.tasks import get_task
 CARTPOLE = get_task("cartpole")  # budget and success length have their one home there
 SUCCESS_LEN = CARTPOLE.success_len
 DEFAULT_ALGOS = ("reil", "reil-only-rl", "hg-dagger", "iarl")
+SEED_GROUP = 0  # see Protocol.seed_group
 
 
 def add_arguments(p) -> None:
@@ -61,11 +62,14 @@ def add_arguments(p) -> None:
                    help="run up to N algorithms at once, each in its own process pinned to one core (default 1: "
                         "one after the other in this process); an algorithm's seeds always share one process, so "
                         "the results are those of --jobs 1")
+    p.add_argument("--seed-group", type=int, default=SEED_GROUP, metavar="G",
+                   help=f"seeds computed together; the groups of a batch run one after the other (default {SEED_GROUP}; "
+                        "0: the whole batch at once). Cache blocking: the runs are the same for every G")
     p.add_argument("--no-progress", action="store_true")
 
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
-                  success_len: int = SUCCESS_LEN, d_good=None, expert=None):
+                  success_len: int = SUCCESS_LEN, d_good=None, expert=None, seed_group: int = 0):
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.bench.vector import ExpertSpec, Protocol
@@ -84,12 +88,13 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
     if success_len < 1:
         raise ValueError(f"success_len must be >= 1, got {success_len}")
     return Protocol(learner, ExpertSpec.from_meta(meta), budget, success_len=success_len,
-                    d_good=SPEC_D_GOOD if d_good is None else d_good, shared_step=shared_step), params
+                    d_good=SPEC_D_GOOD if d_good is None else d_good, shared_step=shared_step,
+                    seed_group=seed_group), params
 
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
              shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
-             keep_state: bool = False, d_good=None, expert=None) -> dict:
+             keep_state: bool = False, d_good=None, expert=None, seed_group: int = 0) -> dict:
     """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
     timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
     from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
@@ -97,7 +102,9 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
     from reil.metrics.episode import cartpole_success
 
     seeds = [int(s) for s in seeds]
-    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good, expert)
+    if seed_group < 0:
+        raise ValueError(f"seed_group must be >= 0, got {seed_group}")
+    p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good, expert, seed_group)
     chunk = max(1, min(chunk, budget))
     n_chunks = -(-budget // chunk)
     t0 = time.perf_counter()
@@ -214,6 +221,8 @@ def run(args) -> dict:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.seed_group < 0:
+        raise ValueError(f"--seed-group must be >= 0, got {args.seed_group}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     overrides = parse_overrides(args.set)
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
@@ -233,7 +242,8 @@ def run(args) -> dict:
     todo = [a for a in algos if a not in reused]
     work = {"seeds": seeds, "budget": args.budget, "chunk": args.chunk, "overrides": overrides,
             "shared_step": not args.per_seed_step, "success_len": args.success_len,
-            "compact": not args.no_compact, "d_good": d_good, "expert": args.expert}
+            "compact": not args.no_compact, "d_good": d_good, "expert": args.expert,
+            "seed_group": args.seed_group}
     t0 = time.perf_counter()
     done, failed, files = dict(reused), {}, []
 
@@ -331,7 +341,7 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
             "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
             "success_len": args.success_len, "supervisor": results[0]["supervisor"], "expert": results[0]["expert"],
-            "compact": not args.no_compact, "jobs": args.jobs,
+            "compact": not args.no_compact, "jobs": args.jobs, "seed_group": args.seed_group,
             # with --jobs > 1 the algorithms overlap: their own times add up to more than the wall time
             "core_time_s": round(sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in per_algo), 3),
             "per_algo": per_algo}

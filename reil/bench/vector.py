@@ -107,6 +107,11 @@ class Protocol:
     shared_step: bool = True
     """Keep `LearnerState.step` unbatched: every live run has made the same number of updates, so
     the TD3 delay's `lax.cond` stays a branch instead of becoming a select over both updates."""
+    seed_group: int = 0
+    """Seeds vmapped together; a chunk runs its groups one after the other (`lax.map`), 0: all
+    in one group. Cache blocking, not a change of maths: the update of 20 seeds at once streams
+    every seed's parameters, moments and targets (about 0.6 MB each) through every kernel, which
+    overflows a core's L2; a group's fit. A group whose runs are all over skips its updates."""
 
     @property
     def config(self):
@@ -233,11 +238,49 @@ def run_chunk(p: Protocol, run: RunState, gs, noise, reset_states, base_keys, ex
     axes = p.state_axes()
     step = jax.vmap(functools.partial(seed_step, p), in_axes=(axes, None, None, 0, 0, 0, None), out_axes=(axes, 0))
 
-    def body(run, xs):
-        g, nz = xs
-        return step(run, g, ~jnp.all(run.env.done), nz, reset_states, base_keys, expert_params)
+    def chunk(run, noise, reset_states, base_keys):
+        def body(run, xs):
+            g, nz = xs
+            return step(run, g, ~jnp.all(run.env.done), nz, reset_states, base_keys, expert_params)
 
-    return jax.lax.scan(body, run, (gs, noise))
+        return jax.lax.scan(body, run, (gs, noise))
+
+    n = run.env.done.shape[0]
+    g = group_size(n, p.seed_group)
+    if g == n:
+        return chunk(run, noise, reset_states, base_keys)
+    # (seeds, ...) -> (groups, g, ...); the shared update counter goes to every group and comes
+    # back as the largest: a group's counter stops once its own runs are over, the others' go on
+    shared = run.learner.step if p.shared_step else None
+    if p.shared_step:
+        run = run._replace(learner=run.learner._replace(step=jnp.zeros((n,), shared.dtype)))
+    split = lambda x, axis=0: jnp.moveaxis(  # noqa: E731
+        x.reshape(x.shape[:axis] + (n // g, g) + x.shape[axis + 1:]), axis, 0)
+
+    def one(xs):
+        grp, nz, rs, bk = xs
+        if p.shared_step:
+            grp = grp._replace(learner=grp.learner._replace(step=shared))
+        out, log = chunk(grp, nz, rs, bk)
+        if p.shared_step:
+            out = out._replace(learner=out.learner._replace(step=jnp.broadcast_to(out.learner.step, (g,))))
+        return out, log
+
+    out, log = jax.lax.map(one, (jax.tree.map(split, run), split(noise, 1), split(reset_states), split(base_keys)))
+    out = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+    if p.shared_step:
+        out = out._replace(learner=out.learner._replace(step=jnp.max(out.learner.step)))
+    # (groups, steps, g) -> (steps, seeds)
+    return out, jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], n)), log)
+
+
+def group_size(n: int, seed_group: int) -> int:
+    """The seeds per group for a batch of `n`: the largest divisor of `n` between 2 and
+    `seed_group`, else all `n` (no group of one: XLA computes a batch of one another way, and a
+    run's numbers must not depend on how its batch is cut)."""
+    if seed_group <= 0 or seed_group >= n:
+        return n
+    return max([d for d in range(2, seed_group + 1) if n % d == 0], default=n)
 
 
 def own_steps(p: Protocol, env_steps) -> np.ndarray:
