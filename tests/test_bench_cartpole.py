@@ -355,9 +355,11 @@ def test_progress_in_a_log_file_has_a_line_per_algorithm(capsys):
 
 
 def test_seed_groups_change_the_schedule_not_the_runs():
-    """`seed_group`: the batch computed in groups one after the other is cache blocking only.
-    Every run, state and counter equals the whole-batch computation bit for bit, also once a
-    group's runs are all over (it skips its updates) while the other group's go on."""
+    """`seed_group`: the batch computed in groups one after the other. Here (4 seeds, groups of
+    2) every run, state and counter equals the whole-batch computation bit for bit, also once a
+    group's runs are all over (it skips its updates) while the other group's go on: the groups
+    get the right slices of state, noise, resets and keys, and the counter comes back right.
+    (At 20 seeds XLA rounds some kernels differently: see `Protocol.seed_group`.)"""
     from reil.bench.vector import group_size
 
     assert [group_size(n, 2) for n in (1, 2, 3, 4, 20)] == [1, 2, 3, 2, 2]

@@ -63,8 +63,9 @@ def add_arguments(p) -> None:
                         "one after the other in this process); an algorithm's seeds always share one process, so "
                         "the results are those of --jobs 1")
     p.add_argument("--seed-group", type=int, default=SEED_GROUP, metavar="G",
-                   help=f"seeds computed together; the groups of a batch run one after the other (default {SEED_GROUP}; "
-                        "0: the whole batch at once). Cache blocking: the runs are the same for every G")
+                   help=f"seeds computed together; the groups of a batch run one after the other (default {SEED_GROUP}: "
+                        "the whole batch at once). Cache blocking, faster (2: about 16%% per update at 20 seeds), but "
+                        "XLA rounds some kernels differently for another batch size, so runs can differ from G=0's")
     p.add_argument("--no-progress", action="store_true")
 
 

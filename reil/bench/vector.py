@@ -109,9 +109,12 @@ class Protocol:
     the TD3 delay's `lax.cond` stays a branch instead of becoming a select over both updates."""
     seed_group: int = 0
     """Seeds vmapped together; a chunk runs its groups one after the other (`lax.map`), 0: all
-    in one group. Cache blocking, not a change of maths: the update of 20 seeds at once streams
-    every seed's parameters, moments and targets (about 0.6 MB each) through every kernel, which
-    overflows a core's L2; a group's fit. A group whose runs are all over skips its updates."""
+    in one group. Cache blocking: the update of 20 seeds at once streams every seed's
+    parameters, moments and targets (about 0.6 MB each) through every kernel, which overflows a
+    core's L2; a group's fit. A group whose runs are all over skips its updates. The maths per
+    seed is the same, but XLA compiles a batch of 2 and one of 20 into kernels that round some
+    float32 results differently, so over hundreds of steps a run can take another course
+    (measured: 17 of 20 runs identical over 500 steps, 20 seeds, groups of 2 against none)."""
 
     @property
     def config(self):
@@ -276,8 +279,7 @@ def run_chunk(p: Protocol, run: RunState, gs, noise, reset_states, base_keys, ex
 
 def group_size(n: int, seed_group: int) -> int:
     """The seeds per group for a batch of `n`: the largest divisor of `n` between 2 and
-    `seed_group`, else all `n` (no group of one: XLA computes a batch of one another way, and a
-    run's numbers must not depend on how its batch is cut)."""
+    `seed_group`, else all `n` (no group of one: XLA computes a batch of one another way)."""
     if seed_group <= 0 or seed_group >= n:
         return n
     return max([d for d in range(2, seed_group + 1) if n % d == 0], default=n)
