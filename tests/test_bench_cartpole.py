@@ -222,9 +222,16 @@ def test_a_crash_keeps_the_finished_algorithms_and_resume_runs_only_the_rest(tmp
     res4 = json.loads((out / report.RESULTS_FILE).read_text())
     assert res4["meta"]["per_algo"]["iarl"]["supervisor"] == {"d_good": "spec", "handback": 0.5}
     assert "Not the SPEC 3 protocol" in (out / report.TABLE_FILE).read_text()
-    # a results file from before the setting existed was made with SPEC 3's rule: resume keeps it
+    # seed groups round differently: another --seed-group runs the algorithm again
+    ran.clear()
+    bench.run(_bench_args(out, "--algos", "iarl", "--resume", "--handback", "0.5", "--seed-group", "2"))
+    assert ran == ["iarl"] and "runs iarl again: seed_group differ" in capsys.readouterr().err
+    res4 = json.loads((out / report.RESULTS_FILE).read_text())
+    # a results file from before the settings existed was made with SPEC 3's rule and the whole
+    # batch at once: resume keeps it
     for k in (res4["meta"], *res4["meta"]["per_algo"].values()):
         k.pop("supervisor")
+        k.pop("seed_group", None)
     (out / report.RESULTS_FILE).write_text(json.dumps(res4))
     ran.clear()
     bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2"))

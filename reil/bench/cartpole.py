@@ -236,7 +236,8 @@ def run(args) -> dict:
 
     previous = report.read_results(out) if args.resume else None
     settings = {"seeds": seeds, "budget": args.budget, "success_len": args.success_len,
-                "shared_step": not args.per_seed_step, "supervisor": supervisor, "expert": expert}
+                "shared_step": not args.per_seed_step, "supervisor": supervisor, "expert": expert,
+                "seed_group": args.seed_group}  # seed groups round differently: --resume compares them too
     reused = _reusable(previous, algos, settings, overrides)
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
 
@@ -280,7 +281,7 @@ def run(args) -> dict:
 
 # Single-core seconds of each algorithm's 20 seeds in the committed table (docs/results/cartpole):
 # with --jobs the longest start first, so that the last to finish is not a long one started late.
-RELATIVE_COST = {"reil-only-rl": 5500, "iarl": 3630, "reil": 3570, "hg-dagger": 2370}
+RELATIVE_COST = {"reil-only-rl": 4970, "iarl": 3480, "reil": 2270, "hg-dagger": 1290}
 
 
 def _run_algos(todo: list[str], work: dict, jobs: int, progress):
@@ -311,17 +312,18 @@ def _timed_run(algo: str, work: dict, progress) -> dict:
 
 
 PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "config",
-                 "seeds", "budget", "success_len", "shared_step", "supervisor", "expert", "wall_s", "command")
+                 "seeds", "budget", "success_len", "shared_step", "supervisor", "expert", "seed_group", "wall_s",
+                 "command")
 
 
 def setting_default(key: str):
-    """What a results file written before a setting existed was run with: SPEC 3's rule and
-    the shipped expert (unchanged since the first table)."""
+    """What a results file written before a setting existed was run with: SPEC 3's rule, the
+    shipped expert (unchanged since the first table) and the whole batch at once."""
     if key == "expert":
         from reil.supervisors.cartpole import expert_record
 
         return expert_record()
-    return {"supervisor": SPEC_RULE}.get(key)
+    return {"supervisor": SPEC_RULE, "seed_group": 0}.get(key)
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,
