@@ -346,6 +346,9 @@ def test_an_algorithm_that_fails_does_not_cost_the_others_their_runs(tmp_path, c
 def test_jobs_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="--jobs must be >= 1"):
         bench.run(_bench_args(tmp_path / "x", "--jobs", "0"))
+    with pytest.raises(ValueError, match="seed_group must be >= 0"):  # before any algorithm runs
+        bench.run(_bench_args(tmp_path / "x", "--seed-group", "-1"))
+    assert not (tmp_path / "x" / report.RESULTS_FILE).exists()
 
 
 def test_progress_in_a_log_file_has_a_line_per_algorithm(capsys):

@@ -70,7 +70,7 @@ def add_arguments(p) -> None:
 
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
-                  success_len: int = SUCCESS_LEN, d_good=None, expert=None, seed_group: int = 0):
+                  success_len: int = SUCCESS_LEN, d_good=None, expert=None, seed_group: int = SEED_GROUP):
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.bench.vector import ExpertSpec, Protocol
@@ -88,6 +88,8 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
     learner = Learner(config, obs_dim=4, act_dim=1, low=(-1.0,), high=(1.0,))
     if success_len < 1:
         raise ValueError(f"success_len must be >= 1, got {success_len}")
+    if seed_group < 0:
+        raise ValueError(f"seed_group must be >= 0, got {seed_group}")
     return Protocol(learner, ExpertSpec.from_meta(meta), budget, success_len=success_len,
                     d_good=SPEC_D_GOOD if d_good is None else d_good, shared_step=shared_step,
                     seed_group=seed_group), params
@@ -95,7 +97,7 @@ def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
              shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
-             keep_state: bool = False, d_good=None, expert=None, seed_group: int = 0) -> dict:
+             keep_state: bool = False, d_good=None, expert=None, seed_group: int = SEED_GROUP) -> dict:
     """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
     timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
     from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
@@ -103,8 +105,6 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
     from reil.metrics.episode import cartpole_success
 
     seeds = [int(s) for s in seeds]
-    if seed_group < 0:
-        raise ValueError(f"seed_group must be >= 0, got {seed_group}")
     p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good, expert, seed_group)
     chunk = max(1, min(chunk, budget))
     n_chunks = -(-budget // chunk)
@@ -222,15 +222,14 @@ def run(args) -> dict:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
-    if args.seed_group < 0:
-        raise ValueError(f"--seed-group must be >= 0, got {args.seed_group}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     overrides = parse_overrides(args.set)
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
     d_good = make_d_good(**supervisor)
     expert = expert_record(args.expert)
     for a in algos:  # validate every name before the first long run
-        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good, expert=args.expert)
+        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good, expert=args.expert,
+                      seed_group=args.seed_group)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -242,10 +241,10 @@ def run(args) -> dict:
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
 
     todo = [a for a in algos if a not in reused]
-    work = {"seeds": seeds, "budget": args.budget, "chunk": args.chunk, "overrides": overrides,
-            "shared_step": not args.per_seed_step, "success_len": args.success_len,
-            "compact": not args.no_compact, "d_good": d_good, "expert": args.expert,
-            "seed_group": args.seed_group}
+    # run_algo's arguments: the settings a resume compares, plus how to run them
+    work = {**{k: settings[k] for k in ("seeds", "budget", "success_len", "shared_step", "seed_group")},
+            "chunk": args.chunk, "overrides": overrides, "compact": not args.no_compact, "d_good": d_good,
+            "expert": args.expert}
     t0 = time.perf_counter()
     done, failed, files = dict(reused), {}, []
 
