@@ -113,9 +113,9 @@ def test_expert_check_reports_balance_and_edge_recoveries():
     out = json.loads(r.stdout)
     assert out["trials"] == 4 and out["balanced_3000_steps"] == 4
     assert out["edge_trials"] == 200 and 150 <= out["edge_recovered"] <= 200
-    # the shipped expert balances the pole with the cart parked at the edge and hands back
-    # within 50 steps in only 42 of 100 such states (docs/results/cartpole)
-    assert out["parked_trials"] == 100 and 30 <= out["parked_handed_back_within_50"] <= 55
+    # with the cart parked just outside D_good the shipped expert brings it back inside within
+    # 50 steps in 91 of 100 states (the trainer requires 50; the first shipped expert managed 42)
+    assert out["parked_trials"] == 100 and out["parked_handed_back_within_50"] == 91
     # under the protocol's 0.2 noise on the supervisor's actions it still recovers them
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--noise", "0.2"],
                        capture_output=True, text=True, timeout=300)
@@ -142,3 +142,18 @@ def test_expert_check_noise_is_really_added():
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError):
             balance_successes(act, params, n_trials=8, noise_std=bad)
+
+
+def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fails(tmp_path):
+    # 2,500 steps are far too few for an expert: the run ends at --max-steps without meeting the
+    # three targets, still leaves its best checkpoint, says so and exits 1 (a user must not ship it)
+    out = tmp_path / "e.msgpack"
+    r = subprocess.run([sys.executable, "-m", "reil", "expert", "train", "cartpole", "--max-steps", "2500",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stderr
+    assert "did not meet its targets" in r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["met_targets"] is False and res["env_steps"] >= 2000
+    _, meta, _ = load_policy(out)
+    assert meta["trained_with"]["met_targets"] is False
+    assert meta["trained_with"]["parked_handed_back_of_100"] == res["parked_handed_back_of_100"]

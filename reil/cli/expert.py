@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from reil.cli.common import user_errors
 from reil.cli.main import UserError
@@ -11,7 +12,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("expert", help="the simulated supervisor's expert policy")
     esub = p.add_subparsers(dest="expert_cmd", metavar="ACTION")
     esub.required = True
-    t = esub.add_parser("train", help="train the expert with plain TD3 (no interventions)")
+    t = esub.add_parser("train", help="train the expert with plain TD3 (no interventions) until it balances from "
+                                      "reset, recovers edge states and hands back parked carts")
     t.add_argument("task", choices=["cartpole"])
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--max-steps", type=int, default=150_000)
@@ -38,7 +40,12 @@ def _train(args) -> int:
     with user_errors():
         r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps)
     print(json.dumps({"checkpoint": str(out), **r}))
-    return 0 if r.get("balanced_of_100", 0) >= 95 else 1
+    if not r.get("met_targets"):
+        # the best checkpoint so far is still written, but it is not an expert the protocol can use
+        print(f"reil: the expert did not meet its targets within --max-steps {args.max_steps}; "
+              "the best checkpoint so far is at the path above", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _check(args) -> int:

@@ -93,6 +93,9 @@ def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, h
 
 
 PARKED_TRIALS, PARKED_WITHIN = 100, 50
+# At least half, a round bar and not a tuned one: the first shipped expert (42) fell below it,
+# which is what made its supervisor hold on to parked carts (docs/results/cartpole).
+PARKED_TARGET = 50
 
 
 def parked_handbacks(act_fn, params, n_trials: int = PARKED_TRIALS, seed: int = 2024, within: int = PARKED_WITHIN) -> int:
@@ -110,7 +113,8 @@ def parked_handbacks(act_fn, params, n_trials: int = PARKED_TRIALS, seed: int = 
 
 
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
-                          eval_every: int = 2_000, recover_target: int = 150, log=print) -> dict:
+                          eval_every: int = 2_000, recover_target: int = 150, parked_target: int = PARKED_TARGET,
+                          log=print) -> dict:
     from reil.interaction.train import make_learner
 
     env = gym.make("reil/ContinuousCartPole-v0")
@@ -132,19 +136,24 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
             next_eval = steps + eval_every
             ok = balance_successes(act_fn, online.state.actor)
             rec = recoveries(act_fn, online.state.actor)
-            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/{EDGE_TRIALS}")
-            score = ok + rec
-            if score > best:
-                best = score
+            parked = parked_handbacks(act_fn, online.state.actor)
+            log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/{EDGE_TRIALS} "
+                f"parked handed back {parked}/{PARKED_TRIALS}")
+            done = ok >= target and rec >= recover_target and parked >= parked_target
+            score = ok + rec + parked
+            # keep the best so far (what a run that never meets the targets leaves behind), and
+            # always the one that meets them, which ends the run
+            if score > best or done:
+                best = max(best, score)
                 result = {"env_steps": steps, "episodes": ep, "balanced_of_100": ok, "recovered_of_200": rec,
-                          "seed": seed}
+                          f"parked_handed_back_of_{PARKED_TRIALS}": parked, "met_targets": done, "seed": seed}
                 save_policy(out, online.state.actor, {
                     "act_dim": learner.act_dim, "hidden": list(config.hidden), "activation": config.activation,
                     "squash": config.squash, "low": list(learner.low), "high": list(learner.high),
                     "trained_with": {"command": f"reil expert train cartpole --seed {seed}", **result,
                                      "td3": {k: v for k, v in EXPERT_TD3.items()}},
                 })
-            if ok >= target and rec >= recover_target:
+            if done:
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
     return result
