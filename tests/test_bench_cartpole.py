@@ -272,6 +272,28 @@ def test_another_expert_is_used_recorded_flagged_and_not_resumed_as_the_shipped_
         bench.run(_bench_args(tmp_path / "x", "--expert", str(tmp_path / "missing.msgpack")))
 
 
+def test_a_results_file_from_before_experts_were_recorded_had_the_first_expert(tmp_path, capsys):
+    # such files were all made with the first shipped expert (seed 0), so --resume keeps them
+    # with that one only, and their table says it is not the shipped expert
+    from reil.supervisors.cartpole import FIRST_EXPERT
+
+    first = Path(__file__).parents[1] / "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack"
+    assert expert_record(first)["sha256"] == FIRST_EXPERT["sha256"] != expert_record()["sha256"]
+    out = tmp_path / "out"
+    bench.run(_bench_args(out, "--algos", "hg-dagger", "--expert", str(first)))
+    res = json.loads((out / report.RESULTS_FILE).read_text())
+    del res["meta"]["expert"]
+    for pa in res["meta"]["per_algo"].values():
+        del pa["expert"]
+    (out / report.RESULTS_FILE).write_text(json.dumps(res))
+    assert "Not the shipped expert" in "\n".join(report._protocol_note(res["meta"]))
+    capsys.readouterr()
+    bench.run(_bench_args(out, "--algos", "hg-dagger", "--resume", "--expert", str(first)))
+    assert "--resume keeps hg-dagger" in capsys.readouterr().err
+    bench.run(_bench_args(out, "--algos", "hg-dagger", "--resume"))
+    assert "runs hg-dagger again: expert differ" in capsys.readouterr().err
+
+
 def test_resume_refuses_a_file_that_is_not_a_results_file(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

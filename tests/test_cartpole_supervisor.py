@@ -18,8 +18,9 @@ from reil.supervisors.train_expert import balance_successes
 
 
 class Misguided:
-    """A bad agent: the expert fed a cart position 2.6 m off, so it wanders out of D_good and
-    is pulled back by the supervisor again and again."""
+    """A bad agent: the expert fed a cart position 2.3 m off, so it wanders out of D_good and
+    is pulled back by the supervisor again and again (further off, it runs out so fast that the
+    shipped expert cannot stop the cart before the track ends)."""
 
     def __init__(self):
         self.expert = ExpertPolicy()
@@ -28,7 +29,7 @@ class Misguided:
         pass
 
     def act(self, obs):
-        return self.expert(obs - np.array([2.6, 0, 0, 0], np.float32))
+        return self.expert(obs - np.array([2.3, 0, 0, 0], np.float32))
 
 
 def test_d_good_bounds():
@@ -76,7 +77,7 @@ def test_bad_supervisor_rules_are_refused(name, scale):
 def test_supervisor_takes_over_exactly_on_leaving_d_good_and_hands_back_on_reentry():
     env = gym.make("reil/ContinuousCartPole-v0")
     agent = Misguided()
-    ep = run_episode(env, agent, DGoodSupervisor(), seed=0, max_steps=400)
+    ep = run_episode(env, agent, DGoodSupervisor(), seed=0, max_steps=1000)
     f_demo = ep.f_demo
     expected = np.array([0 if in_d_good(s.obs) else 1 for s in ep.steps])
     np.testing.assert_array_equal(f_demo, expected)

@@ -317,12 +317,10 @@ PER_ALGO_KEYS = ("setup_s", "compile_s", "run_s", "steps_run", "batch_sizes", "c
 
 def setting_default(key: str):
     """What a results file written before a setting existed was run with: SPEC 3's rule, the
-    shipped expert (unchanged since the first table) and the whole batch at once."""
-    if key == "expert":
-        from reil.supervisors.cartpole import expert_record
+    first shipped expert and the whole batch at once."""
+    from reil.supervisors.cartpole import FIRST_EXPERT
 
-        return expert_record()
-    return {"supervisor": SPEC_RULE, "seed_group": 0}.get(key)
+    return {"supervisor": SPEC_RULE, "expert": FIRST_EXPERT, "seed_group": 0}.get(key)
 
 
 def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dict], previous: dict | None,

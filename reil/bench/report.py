@@ -94,14 +94,15 @@ def welch_tests(runs: list[dict]) -> list[dict]:
 def _protocol_note(meta: dict) -> list[str]:
     """A table made with another supervisor rule than SPEC 3's, or another expert than the
     shipped one, says so at its top."""
-    from reil.supervisors.cartpole import SPEC_RULE, same_expert
+    from reil.supervisors.cartpole import FIRST_EXPERT, SPEC_RULE, is_shipped_expert
 
     notes = []
     supervisor, expert = meta.get("supervisor"), meta.get("expert")
     if supervisor and supervisor != SPEC_RULE:
         notes.append(f"**Not the SPEC 3 protocol** (a diagnostic): the supervisor's `D_good` is the "
                      f"{supervisor['d_good']!r} set and it hands back inside `D_good` scaled by {supervisor['handback']}.")
-    if not same_expert(expert, None):
+    if not is_shipped_expert(expert):
+        expert = expert or FIRST_EXPERT
         notes.append(f"**Not the shipped expert** (a diagnostic): the supervisor's expert is `{expert['path']}` "
                      f"(SHA-256 {expert['sha256'][:12]}...).")
     return [line for n in notes for line in (n, "")]

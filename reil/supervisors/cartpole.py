@@ -85,14 +85,24 @@ def expert_record(path: str | Path | None = None) -> dict:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
+# Results written before experts were recorded (up to 2026-12-15) all had the first shipped
+# expert, `reil expert train cartpole --seed 0`; it is kept where the diagnostics keep experts.
+FIRST_EXPERT = {"path": "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack (shipped until 2026-12-15)",
+                "sha256": "45947e112d18a72eb7259fedfbba45f7f71dce86e6256fec31de15bbf6eac86a"}
+
+
 def expert_key(record: dict | None) -> str:
     """An expert's identity in results: its checkpoint's SHA-256, wherever the file lies. None
-    (a results file from before experts were recorded) is the shipped one."""
-    return (record or expert_record())["sha256"]
+    (a results file from before experts were recorded) is the first shipped expert's."""
+    return (record or FIRST_EXPERT)["sha256"]
 
 
 def same_expert(a: dict | None, b: dict | None) -> bool:
     return expert_key(a) == expert_key(b)
+
+
+def is_shipped_expert(record: dict | None) -> bool:
+    return expert_key(record) == expert_record()["sha256"]
 
 
 class ExpertPolicy:
