@@ -29,6 +29,8 @@ def assert_one_line_error(r, *needles):
     (("train", "cartpole", "--set", "r_int=500"), "r_int"),
     (("train", "cartpole", "--set", "nonsense=1"), "unknown config field"),
     (("train", "cartpole", "--budget", "0"), "budget"),
+    (("train", "cartpole", "--handback", "0"), "hand-back scale"),
+    (("train", "cartpole", "--expert", "/nonexistent/expert.msgpack"), "no expert checkpoint"),
 ])
 def test_bad_train_input_is_one_line_error(tmp_path, args, needle):
     r = reil(*args, "--run-dir", str(tmp_path / "run"))
@@ -51,6 +53,7 @@ def test_bad_bench_input_is_one_line_error(tmp_path, args, needle):
 def test_missing_run_dir_is_one_line_error(tmp_path):
     assert_one_line_error(reil("eval", str(tmp_path / "nope")), "not found")
     assert_one_line_error(reil("train", "--resume", str(tmp_path / "nope")), "not found")
+    assert_one_line_error(reil("train", "--resume", str(tmp_path / "nope"), "--d-good", "paper"), "for new runs")
 
 
 def test_foreign_directory_is_one_line_error(tmp_path):

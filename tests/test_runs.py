@@ -105,3 +105,47 @@ def test_pretrained_variant_demonstrates_first_and_counts_those_steps(tmp_path):
 
     buf = load_online(rd)[2].buffer
     assert int(buf.demo_size) >= 120  # every demonstration row is a supervisor row
+
+
+def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
+    # run.json records the rule and the expert (path and SHA-256); a resume uses that expert or
+    # refuses, so an upgrade that ships another expert cannot change a run's supervisor half-way
+    import shutil
+
+    from pathlib import Path
+
+    from reil.supervisors.cartpole import (FIRST_EXPERT, PAPER_D_GOOD, expert_path, expert_record, make_d_good,
+                                         run_supervisor)
+
+    rd = new_run("cartpole", "reil", 0, tmp_path / "shipped", FAST, budget=100)
+    assert rd.run["supervisor"] == {"d_good": "spec", "handback": 1.0, "expert": expert_record()}
+    other = tmp_path / "experts" / "first.msgpack"
+    other.parent.mkdir()
+    first = Path(__file__).parents[1] / "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack"
+    for suffix in (".msgpack", ".json"):
+        shutil.copy(first.with_suffix(suffix), other.with_suffix(suffix))
+    rd = new_run("cartpole", "reil", 0, tmp_path / "first", FAST, budget=400, supervisor={"d_good": "paper"},
+                 expert=other)
+    assert rd.run["supervisor"]["expert"]["sha256"] == FIRST_EXPERT["sha256"]
+    sup = run_supervisor(rd.run["supervisor"])
+    assert sup.d_good == PAPER_D_GOOD and sup.policy.params is not None
+    train(rd, progress=False, stop_after_episodes=2)
+    moved = tmp_path / "moved.msgpack"
+    for suffix in (".msgpack", ".json"):
+        other.with_suffix(suffix).rename(moved.with_suffix(suffix))
+    with pytest.raises(ValueError, match="give its checkpoint with --expert PATH"):
+        train(RunDir.open(rd.path), progress=False)  # not at its path, and the shipped one is another
+    with pytest.raises(ValueError, match="is another"):
+        train(RunDir.open(rd.path), progress=False, expert=expert_path())
+    s = train(RunDir.open(rd.path), progress=False, expert=moved)
+    assert s["finished"] and s["episodes"] > 2
+    # a run from before runs recorded their supervisor had SPEC 3's rule and the first expert
+    assert run_supervisor(None, moved).d_good == make_d_good()
+    with pytest.raises(ValueError, match="SHA-256 45947e112d18"):
+        run_supervisor(None)
+    with pytest.raises(ValueError, match="unknown D_good"):
+        new_run("cartpole", "reil", 0, tmp_path / "bad", FAST, supervisor={"d_good": "loose"})
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ValueError, match="only CartPole runs"):
+        new_run("nav-oa", "reil", 0, tmp_path / "nav", expert=moved)
+

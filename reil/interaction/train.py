@@ -33,8 +33,13 @@ def default_run_dir(task: str, algo: str, seed: int, root: str | Path = "runs") 
 
 
 def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = None,
-            overrides: dict | None = None, budget: int | None = None) -> RunDir:
-    """Validate everything, then create the run directory (nothing is written on bad input)."""
+            overrides: dict | None = None, budget: int | None = None, supervisor: dict | None = None,
+            expert: str | Path | None = None) -> RunDir:
+    """Validate everything, then create the run directory (nothing is written on bad input).
+
+    CartPole runs record their simulated supervisor: the rule (`supervisor`, `make_d_good`'s
+    arguments; default SPEC 3's) and the expert's checkpoint path and SHA-256 (default the
+    shipped one), so that `train` and a resume use that supervisor and no other."""
     task = get_task(task_name)
     config = make_config(algo, task.family, **(overrides or {}))
     budget = task.budget if budget is None else int(budget)
@@ -42,9 +47,19 @@ def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = N
         raise ValueError(f"budget must be >= 1 environment step, got {budget}")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
+    run = {"task": task_name, "algo": algo, "seed": int(seed), "budget": budget, "config": config.to_dict(),
+           "reil_version": reil.__version__}
+    if task.family == "cartpole":
+        from reil.supervisors.cartpole import SPEC_RULE, expert_record, make_d_good
+
+        rule = {**SPEC_RULE, **(supervisor or {})}
+        make_d_good(**rule)  # a clear error for a bad rule, before anything is written
+        run["supervisor"] = {"d_good": rule["d_good"], "handback": float(rule["handback"]),
+                             "expert": expert_record(Path(expert).resolve() if expert is not None else None)}
+    elif supervisor is not None or expert is not None:
+        raise ValueError(f"{task_name}: only CartPole runs take another supervisor rule or expert")
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
-    return RunDir.create(path, {"task": task_name, "algo": algo, "seed": int(seed), "budget": budget,
-                                "config": config.to_dict(), "reil_version": reil.__version__})
+    return RunDir.create(path, run)
 
 
 def make_learner(config: ReILConfig, env) -> Learner:
@@ -105,8 +120,11 @@ def end_episode(rd: RunDir, online: OnlineLearner, counters: dict, *, index: int
 
 
 def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None = None,
-          supervisor: Supervisor | None = None) -> dict:
+          supervisor: Supervisor | None = None, expert: str | Path | None = None) -> dict:
     """Run (or continue) the run in `rd` until success, the budget, or `stop_after_episodes`.
+
+    The supervisor is `supervisor` if given, else the task's; a CartPole run's is the one its
+    run.json records (`expert`: where that expert's checkpoint lies, if not at its recorded path).
 
     Returns the summary dict (also written to `summary.json` when the run is over).
     """
@@ -115,7 +133,13 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
     config = ReILConfig.from_dict(run["config"])
     seed, budget = int(run["seed"]), int(run["budget"])
     env = gym.make(task.env_id)
-    supervisor = supervisor if supervisor is not None else task.make_supervisor()
+    if supervisor is None:
+        if task.family == "cartpole":
+            from reil.supervisors.cartpole import run_supervisor
+
+            supervisor = run_supervisor(run.get("supervisor"), expert)
+        else:
+            supervisor = task.make_supervisor()
     online, counters = open_learner(rd, env)
     t_start = time.perf_counter() - counters["wall_time_s"]
 
