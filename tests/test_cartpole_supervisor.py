@@ -106,7 +106,7 @@ def test_shipped_expert_balances_3000_steps_from_reset():
 
 
 def test_expert_check_reports_balance_and_edge_recoveries():
-    # `reil expert check` is the command behind the docs' "100/100 from reset, 160/200 edge states";
+    # `reil expert check` is the command behind the docs' "100/100 from reset, 152/200 edge states, 91/100 parked";
     # the edge figure is where take-overs start, and 150 is what `reil expert train` requires
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4"],
                        capture_output=True, text=True, timeout=300)
