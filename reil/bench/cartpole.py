@@ -280,7 +280,7 @@ def run(args) -> dict:
 
 # Single-core seconds of each algorithm's 20 seeds in the committed table (docs/results/cartpole):
 # with --jobs the longest start first, so that the last to finish is not a long one started late.
-RELATIVE_COST = {"reil-only-rl": 4970, "iarl": 3480, "reil": 2270, "hg-dagger": 1290}
+RELATIVE_COST = {"reil-only-rl": 5916, "iarl": 3983, "reil": 2397, "hg-dagger": 723}
 
 
 def _run_algos(todo: list[str], work: dict, jobs: int, progress):
