@@ -90,6 +90,7 @@ sup, noise = DGoodSupervisor(ExpertPolicy(args.expert), d_good=d), StepNoise(arg
 segs, g, ep, success = [], 0, 0, False
 while g < args.max_steps and not success:
     e = run_episode(env, on.policy, sup, seed=episode_seed(args.seed, ep), noise=noise, noise_std=c.exploration_noise,
+                    noise_form=c.exploration_noise_form,
                     max_steps=args.max_steps - g, on_step=on.observe)
     f, term = e.f_demo, e.steps[-1].terminated
     i = 0

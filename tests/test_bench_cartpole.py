@@ -86,16 +86,22 @@ def report_segments(f_demo):
     return agent_segment_lengths(f_demo)
 
 
-def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_frozen(tmp_path):
+@pytest.mark.parametrize("authors_code", [False, True], ids=["spec", "authors-code"])
+def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_frozen(tmp_path, authors_code):
     """Paper updates (50 per step) on; a short success length makes seed 1 finish after its first
     episode (masked, then taken out of the batch) while seed 0 learns on for 181 steps. Each seed
     must end where `reil train` stops after the same number of episodes: same trajectory, update
-    count, and parameters equal within float32 tolerance."""
-    seeds, budget, success_len, overrides = [0, 1], 200, 30, {}
+    count, and parameters equal within float32 tolerance. Also with the authors' code's readings
+    (`AUTHORS_CODE`: mixture noise in the loop's and the vectorised step, the learner's schedule)."""
+    from reil.algorithms.config import AUTHORS_CODE
+
+    seeds, budget, success_len = [0, 1], 200, 30
+    overrides = dict(AUTHORS_CODE) if authors_code else {}
     vec = bench.run_algo("reil", seeds, budget, chunk=50, overrides=overrides,
                          success_len=success_len, keep_state=True)
     runs = vec["runs"]
-    assert [r["env_steps"] for r in runs] == [181, 37] and vec["batch_sizes"] == [2, 1], "setup changed"
+    setup = [[181, 37], [2, 1]] if not authors_code else [[200, 173], [2]]
+    assert [[r["env_steps"] for r in runs], vec["batch_sizes"]] == setup, "setup changed"
     for i, seed in enumerate(seeds):
         run = runs[i]
         rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides,
@@ -108,8 +114,11 @@ def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_fro
         assert_same_rows(seed_slice(vec["state"].buffer, i), buffer, run["env_steps"])
         got = seed_slice(vec["state"].learner, i)
         assert int(got.step) == int(state.step)
+        # float32 rounding of the batched and the single compilation drifts with the updates:
+        # 10,000 here with the authors' code (seed 0 runs to the budget) against 9,050
+        atol = 1e-3 if authors_code else 1e-4
         for name in ("actor", "critic", "actor_target", "critic_target"):
-            jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4, err_msg=name),
+            jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=atol, err_msg=name),
                          getattr(got, name), getattr(state, name))
 
 

@@ -61,8 +61,27 @@ class ReILConfig:
     squash: str = "tanh"
     """'tanh' squashes the actor output to the action bounds; 'clip' clips a linear output."""
     exploration_noise: float = 0.2
-    """Gaussian noise std added to agent and supervisor actions alike (reference runs)."""
+    """Exploration noise scale on agent and supervisor actions alike (reference runs); its form
+    is `exploration_noise_form`."""
     buffer_capacity: int = 60_000
+    # --- the authors' experiment code where it reads the paper otherwise (diagnostics) ----
+    # SPEC 3 / TD3 by default. `AUTHORS_CODE` below sets all four as `ruke1ire/iil-cartpole`
+    # (the paper's CartPole code: `model.py`, `trainer.py`, `algorithms.py`) has them.
+    exploration_noise_form: str = "additive"
+    """'additive': `clip(a + noise * N(0, 1) * half range)`; 'mixture': `(1 - noise) a + noise *
+    U(low, high)`, one draw per step (the authors' `NNActor.forward(noise=...)`)."""
+    target_noise_form: str = "td3"
+    """'td3': `clip(pi'(s') + clip(target_noise * N(0, 1), +-target_noise_clip))`, a draw per row;
+    'mixture': `(1 - target_noise) pi'(s') + target_noise * U(low, high)`, one draw per minibatch
+    (the authors' `torch.rand(1)` in the target actor's forward)."""
+    twin_critic_init: str = "independent"
+    """'independent' draws: TD3's twins; 'copy': the second critic starts as a copy of the first,
+    as the authors' `pickle` copy does. Trained on the same rows and targets the two then stay
+    equal, so `min(Q1', Q2')` is one critic."""
+    actor_every_update: bool = False
+    """False: the actor (BC and `alpha Q`) and the targets move every `policy_delay`-th update
+    (SPEC 2, TD3). True: a BC step after every critic update, `alpha Q` joining it every
+    `policy_delay`-th, and the targets Polyak-averaged after every update (the authors' code)."""
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -117,6 +136,15 @@ def validate(c: ReILConfig) -> None:
     _check(c.updates_per_step >= 0, f"updates_per_step must be >= 0, got {c.updates_per_step}")
     _check(c.epochs_per_episode >= 0, f"epochs_per_episode must be >= 0, got {c.epochs_per_episode}")
     _check(c.exploration_noise >= 0.0, f"exploration_noise must be >= 0, got {c.exploration_noise}")
+    _check(c.exploration_noise_form in NOISE_FORMS,
+           f"exploration_noise_form must be one of {NOISE_FORMS}, got {c.exploration_noise_form!r}")
+    _check(c.target_noise_form in ("td3", "mixture"),
+           f"target_noise_form must be 'td3' or 'mixture', got {c.target_noise_form!r}")
+    _check(c.twin_critic_init in ("independent", "copy"),
+           f"twin_critic_init must be 'independent' or 'copy', got {c.twin_critic_init!r}")
+    _check(isinstance(c.actor_every_update, bool), f"actor_every_update must be a bool, got {c.actor_every_update!r}")
+    if c.exploration_noise_form == "mixture" or c.target_noise_form == "mixture":
+        _check(c.exploration_noise <= 1.0 and c.target_noise <= 1.0, "a 'mixture' noise weight must be in [0, 1]")
     _check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"hidden sizes must be >= 1, got {c.hidden}")
     _check(c.buffer_capacity >= c.batch_size, f"buffer_capacity must be >= batch_size, got {c.buffer_capacity}")
     _check(c.pretrain_demo_steps >= 0 and c.pretrain_updates >= 0, "pretrain sizes must be >= 0")
@@ -125,6 +153,12 @@ def validate(c: ReILConfig) -> None:
 
 
 ACTIVATIONS = ("silu", "relu", "tanh", "elu")
+NOISE_FORMS = ("additive", "mixture")
+
+# The authors' CartPole experiment code (github.com/ruke1ire/iil-cartpole, read 2026-12-15) where
+# it reads the paper otherwise than SPEC 2/3 and TD3 do: `reil bench cartpole --authors-code`.
+AUTHORS_CODE: dict = dict(exploration_noise_form="mixture", target_noise_form="mixture",
+                          twin_critic_init="copy", actor_every_update=True)
 
 # The paper's two hyper-parameter tables. `r_int`/`r_task_min` come from the environments'
 # reward definitions (SPEC 3: R_task = r_int = 1; SPEC 4: R_task >= 1, r_int = 0).
@@ -169,4 +203,4 @@ def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILCon
     return ReILConfig(algo=algo, **{**PAPER_HPARAMS[env_family], **VARIANTS[algo], **overrides})
 
 
-__all__ = ["ReILConfig", "make_config", "ALGORITHMS", "ENV_FAMILIES", "PAPER_HPARAMS", "VARIANTS"]
+__all__ = ["ReILConfig", "make_config", "ALGORITHMS", "AUTHORS_CODE", "ENV_FAMILIES", "PAPER_HPARAMS", "VARIANTS"]

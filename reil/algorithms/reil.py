@@ -56,21 +56,33 @@ def critic_step(c: ReILConfig, critic_loss, state: LearnerState, batch, aux):
     return state._replace(critic=optax.apply_updates(state.critic, updates), critic_opt=opt, step=state.step + 1), m
 
 
+def polyak_targets(c: ReILConfig, state: LearnerState) -> LearnerState:
+    """Move every target network by Polyak rate `tau` towards its network."""
+    polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
+    return state._replace(
+        actor_target=jax.tree.map(polyak, state.actor_target, state.actor),
+        critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
+    )
+
+
 def actor_step(c: ReILConfig, actor_loss, state: LearnerState, batch, use_q: bool = True):
     """One actor step on `actor_loss(actor_params, critic_params, batch, use_q)`, then Polyak
     averaging of every target network (TD3 moves the targets with the delayed actor)."""
+    if not (c.bc or (use_q and c.critic)):
+        # nothing to descend (Only RL between its `alpha Q` steps, `actor_every_update`): an Adam
+        # step on a zero loss would still move the actor by its moments and the weight decay
+        return polyak_targets(c, state), _no_actor_metrics()
     grads, m = jax.grad(actor_loss, has_aux=True)(state.actor, state.critic, batch, use_q and c.critic)
     updates, opt = actor_optimizer(c).update(grads, state.actor_opt, state.actor)
-    actor = optax.apply_updates(state.actor, updates)
-    polyak = lambda t, p: (1.0 - c.tau) * t + c.tau * p  # noqa: E731
-    state = state._replace(
-        actor=actor, actor_opt=opt,
-        actor_target=jax.tree.map(polyak, state.actor_target, actor),
-        critic_target=jax.tree.map(polyak, state.critic_target, state.critic) if c.critic else state.critic_target,
-    )
+    state = polyak_targets(c, state._replace(actor=optax.apply_updates(state.actor, updates), actor_opt=opt))
     if not c.critic:
         state = state._replace(step=state.step + 1)
     return state, m
+
+
+def _no_actor_metrics() -> dict:
+    # zeros, not NaN: a NaN here would look like a diverged loss to the NaN guard
+    return {"losses/actor": jnp.zeros(()), "losses/bc": jnp.zeros(()), "actor_updated": jnp.zeros(())}
 
 
 @dataclass(frozen=True)
@@ -98,6 +110,8 @@ class Learner:
         obs = jnp.zeros((1, self.obs_dim), jnp.float32)
         act = jnp.zeros((1, self.act_dim), jnp.float32)
         actor = self.actor_net.init(ka, obs)
+        if self.config.twin_critic_init == "copy":
+            kc2 = kc1  # the authors' code: the second critic is a copy of the first
         critic = jax.tree.map(lambda a, b: jnp.stack([a, b]),
                               self.critic_net.init(kc1, obs, act), self.critic_net.init(kc2, obs, act))
         return LearnerState(
@@ -132,8 +146,15 @@ class Learner:
         """
         c = self.config
         low, high = jnp.asarray(self.low), jnp.asarray(self.high)
-        noise = jnp.clip(c.target_noise * noise, -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
-        next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise, low, high)
+        if c.target_noise_form == "mixture":
+            # the authors' code: one uniform draw for the whole minibatch, mixed in with weight
+            # `target_noise`; U(low, high) from the row-0 normal draw by its CDF
+            u = jax.scipy.special.ndtr(noise[:1])
+            next_action = (1.0 - c.target_noise) * self.pi(state.actor_target, batch.next_obs) \
+                + c.target_noise * (low + u * (high - low))
+        else:
+            noise = jnp.clip(c.target_noise * noise, -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
+            next_action = jnp.clip(self.pi(state.actor_target, batch.next_obs) + noise, low, high)
         next_q = jnp.min(self.q(state.critic_target, batch.next_obs, next_action), axis=0)
         flags = F.compute_flags(batch.f_demo, batch.f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
         rew = F.reward(batch.r_task, batch.f_demo, flags, kind=c.reward, r_int=c.r_int)
@@ -179,22 +200,16 @@ class Learner:
         if not c.critic:
             return self.update_actor(state, batch)
         state, cm = self.update_critic(state, batch, noise)
-        state, am = jax.lax.cond(
-            state.step % c.policy_delay == 0,
-            lambda st: self.update_actor(st, batch),
-            lambda st: (st, self._actor_metrics_placeholder()),
-            state,
-        )
+        between = (lambda st: self.update_actor(st, batch, use_q=False)) if c.actor_every_update \
+            else (lambda st: (st, _no_actor_metrics()))
+        state, am = jax.lax.cond(state.step % c.policy_delay == 0, lambda st: self.update_actor(st, batch), between,
+                                 state)
         return state, {**cm, **am}
 
     def update(self, state: LearnerState, buffer: ReplayBuffer, key):
         """One learner update with its own minibatch from `buffer`."""
         batches, noise = self.sample(buffer, key, 1)
         return self.update_on(state, jax.tree.map(lambda x: x[0], batches), noise[0])
-
-    def _actor_metrics_placeholder(self) -> dict:
-        # zeros, not NaN: a NaN here would look like a diverged loss to the NaN guard
-        return {"losses/actor": jnp.zeros(()), "losses/bc": jnp.zeros(()), "actor_updated": jnp.zeros(())}
 
     @functools.partial(jax.jit, static_argnums=(0, 4))
     def train(self, state: LearnerState, buffer: ReplayBuffer, key, n_updates: int):
@@ -217,7 +232,10 @@ class Learner:
             def block(st, xs):
                 bs, ns = xs
                 for i in range(d):
-                    st, cm = self.update_critic(st, jax.tree.map(lambda x: x[i], bs), ns[i])
+                    b = jax.tree.map(lambda x: x[i], bs)
+                    st, cm = self.update_critic(st, b, ns[i])
+                    if c.actor_every_update and i < d - 1:  # BC alone between the `alpha Q` steps
+                        st, _ = self.update_actor(st, b, use_q=False)
                 st, am = self.update_actor(st, jax.tree.map(lambda x: x[d - 1], bs))
                 return st, {**cm, **am}
 

@@ -28,7 +28,7 @@ import numpy as np
 import optax
 
 from reil.algorithms import flags as F
-from reil.algorithms.config import ReILConfig
+from reil.algorithms.config import AUTHORS_CODE, ReILConfig
 from reil.algorithms.reil import LearnerState, actor_optimizer, actor_step, critic_optimizer, critic_step
 from reil.models.snail import Inputs, MimeticSNAIL, init_cache
 
@@ -227,6 +227,12 @@ class SequenceLearner:
     whole demonstration and a whole episode, 151 frames, where a target-hitting pair needs about
     50. With more than one length the critic's target noise is drawn per frame (`target_noise`),
     so that it does not depend on the cut either."""
+
+    def __post_init__(self):
+        c, default = self.config, ReILConfig()
+        changed = [f for f in AUTHORS_CODE if getattr(c, f) != getattr(default, f)]
+        if changed:  # diagnostics of the CartPole MLP learner only, not written for sequences
+            raise ValueError(f"the sequence learner does not take {', '.join(changed)}")
 
     def _net(self, head: str) -> MimeticSNAIL:
         return MimeticSNAIL(

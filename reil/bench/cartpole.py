@@ -58,6 +58,10 @@ def add_arguments(p) -> None:
     p.add_argument("--expert", default=None, metavar="CHECKPOINT",
                    help="the supervisor's expert (default: the shipped one; another is a diagnostic of the "
                         "protocol, e.g. one made by `reil expert train cartpole --seed N --out CHECKPOINT`)")
+    p.add_argument("--authors-code", action="store_true",
+                   help="learn as the authors' CartPole code does where it reads the paper otherwise: uniform-mixture "
+                        "exploration and target noise, twin critics from one init, a BC step every update "
+                        "(AUTHORS_CODE in reil/algorithms/config.py; a diagnostic, --set overrides it)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="run up to N algorithms at once, each in its own process pinned to one core (default 1: "
                         "one after the other in this process); an algorithm's seeds always share one process, so "
@@ -224,6 +228,10 @@ def run(args) -> dict:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     overrides = parse_overrides(args.set)
+    if args.authors_code:
+        from reil.algorithms.config import AUTHORS_CODE
+
+        overrides = {**AUTHORS_CODE, **overrides}
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
     d_good = make_d_good(**supervisor)
     expert = expert_record(args.expert)
@@ -358,7 +366,7 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
     success length, update-counter mode and resolved config as this invocation would use."""
     if previous is None:
         return {}
-    from reil.algorithms.config import make_config
+    from reil.algorithms.config import ReILConfig, make_config
     from reil.bench.report import RESULTS_FILE
     from reil.supervisors.cartpole import same_expert
 
@@ -368,8 +376,10 @@ def _reusable(previous: dict | None, algos, settings: dict, overrides: dict) -> 
         if pa is None or not runs:
             continue
         mine = json.loads(json.dumps({**settings, "config": make_config(a, "cartpole", **overrides).to_dict()}))
+        # a config written before a field existed ran with that field's default
+        config = pa.get("config")
         theirs = {**{k: pa.get(k, meta.get(k, setting_default(k))) for k in settings},
-                  "config": pa.get("config")}
+                  "config": None if config is None else ReILConfig.from_dict(config).to_dict()}
         same = {"expert": same_expert}
         differ = [k for k in mine if not same.get(k, lambda a, b: a == b)(theirs[k], mine[k])]
         if differ:

@@ -92,8 +92,8 @@ def welch_tests(runs: list[dict]) -> list[dict]:
 
 
 def _protocol_note(meta: dict) -> list[str]:
-    """A table made with another supervisor rule than SPEC 3's, or another expert than the
-    shipped one, says so at its top."""
+    """A table made with another supervisor rule than SPEC 3's, another expert than the shipped
+    one, or config overrides, says so at its top."""
     from reil.supervisors.cartpole import FIRST_EXPERT, SPEC_RULE, is_shipped_expert
 
     notes = []
@@ -105,6 +105,10 @@ def _protocol_note(meta: dict) -> list[str]:
         expert = expert or FIRST_EXPERT
         notes.append(f"**Not the shipped expert** (a diagnostic): the supervisor's expert is `{expert['path']}` "
                      f"(SHA-256 {expert['sha256'][:12]}...).")
+    overrides = meta.get("overrides") or {}
+    if overrides:
+        notes.append("**Not the paper's learner settings** (a diagnostic): " +
+                     ", ".join(f"`{k}={v}`" for k, v in sorted(overrides.items())) + ".")
     return [line for n in notes for line in (n, "")]
 
 

@@ -5,7 +5,7 @@
 Python - written over an explicit `RunState`:
 
     f_demo_t decided once (on the reset obs, later as f_demo_next of the previous step)
-    a_t = expert(s_t) if f_demo_t else clip(pi(s_t));  executed = clip(a_t + 0.2 * noise_g)
+    a_t = expert(s_t) if f_demo_t else clip(pi(s_t));  executed = clip(gain * a_t + offset(noise_g))
     s_{t+1} = cartpole_step(s_t, executed);  terminated = cartpole_failed(s_{t+1})
     last = terminated or t + 1 >= 3000 (TimeLimit) or g + 1 >= budget
     f_demo_next = f_demo_t if last else supervisor_drives(s_{t+1}, f_demo_t)
@@ -35,6 +35,7 @@ import numpy as np
 from reil.algorithms.reil import Learner, LearnerState
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
+from reil.interaction.loop import exploration_gain, exploration_offset
 from reil.interaction.seeding import episode_seed, learner_key, noise_table
 from reil.models.mlp import Actor
 from reil.supervisors.cartpole import SPEC_D_GOOD, DGood, supervisor_drives
@@ -136,6 +137,9 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     low, high = jnp.asarray(p.learner.low, jnp.float32), jnp.asarray(p.learner.high, jnp.float32)
     f_demo = env.f_demo
     action = jnp.where(f_demo > 0, expert_action, agent_action)
+    gain = exploration_gain(p.config.exploration_noise_form, p.config.exploration_noise)
+    if gain != 1.0:  # in float32 as the loop has it, kept from fusing into the TwoSum's first add
+        action = jax.lax.optimization_barrier(gain * action)
     executed = jnp.clip(add_f64_pair(action, noise[0], noise[1]), low, high)
     next_obs = cartpole_step(env.obs, executed)
     terminated = cartpole_failed(next_obs)
@@ -336,14 +340,13 @@ def init_runs(p: Protocol, seeds) -> RunState:
 
 def noise_tables(p: Protocol, seeds, pad_to: int) -> np.ndarray:
     """(steps, seeds, 2, act_dim): the exploration noise of each step as `run_episode` adds it,
-    `noise_std * half_range * noise_table(...)` in float64, split into a float32 (hi, lo) pair;
+    `exploration_offset` of `noise_table(...)` in float64, split into a float32 (hi, lo) pair;
     zero-padded to `pad_to` steps."""
-    act_dim = p.learner.act_dim
-    low, high = np.asarray(p.learner.low, np.float32), np.asarray(p.learner.high, np.float32)
-    scale = p.config.exploration_noise * ((high - low) / 2.0)  # float32, as in the loop
+    act_dim, c = p.learner.act_dim, p.config
     out = np.zeros((pad_to, len(seeds), 2, act_dim), np.float32)
     for i, s in enumerate(seeds):
-        x = scale * noise_table(int(s), 0, p.budget, act_dim)  # float64
+        x = exploration_offset(c.exploration_noise_form, c.exploration_noise, p.learner.low, p.learner.high,
+                               noise_table(int(s), 0, p.budget, act_dim))  # float64
         hi = x.astype(np.float32)
         out[:p.budget, i, 0], out[:p.budget, i, 1] = hi, (x - hi).astype(np.float32)
     return out

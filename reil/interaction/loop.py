@@ -85,6 +85,24 @@ def _as_action(a, low, high) -> np.ndarray:
     return np.clip(np.asarray(a, np.float32).reshape(np.shape(low)), low, high).astype(np.float32)
 
 
+def exploration_gain(form: str, std: float) -> np.float32:
+    """The factor on the acting policy's action: 1 for 'additive' noise, `1 - std` for the
+    authors' 'mixture' (`ReILConfig.exploration_noise_form`)."""
+    return np.float32(1.0) if form == "additive" else np.float32(1.0 - std)
+
+
+def exploration_offset(form: str, std: float, low, high, z):
+    """What the noise adds to `gain * action` (float64), from standard-normal draws `z`:
+    'additive', `std * N(0, 1)` scaled to half the action range; 'mixture', `std * U(low, high)`
+    with the uniform made from `z` by the normal CDF. `reil.bench.vector` uses this too."""
+    from scipy.special import ndtr
+
+    low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+    if form == "additive":
+        return std * ((high - low) / 2.0) * z
+    return std * (low + ndtr(z) * (high - low))
+
+
 def run_episode(
     env,
     agent: Agent,
@@ -93,6 +111,7 @@ def run_episode(
     seed: int | None = None,
     noise: Optional[np.random.Generator] = None,
     noise_std: float = 0.0,
+    noise_form: str = "additive",
     max_steps: int | None = None,
     on_step: Callable[[Step], None] | None = None,
     keep_info: bool = False,
@@ -100,12 +119,14 @@ def run_episode(
 ) -> Episode:
     """Run one episode; returns its record.
 
-    Exploration noise `noise_std * N(0, 1)`, scaled to half the action range, is added to the
-    executed action whoever produced it (the reference runs did so for agent and supervisor).
+    Exploration noise is applied to the executed action whoever produced it (the reference runs
+    did so for agent and supervisor): `noise_std * N(0, 1)` scaled to half the action range is
+    added to it ('additive'), or it is mixed with a uniform action ('mixture', the authors' code;
+    `exploration_gain`, `exploration_offset`).
     """
     low = np.asarray(env.action_space.low, np.float32)
     high = np.asarray(env.action_space.high, np.float32)
-    half_range = (high - low) / 2.0
+    gain = exploration_gain(noise_form, noise_std)
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options=reset_options)
     agent.reset()
@@ -123,7 +144,8 @@ def run_episode(
             label = None if raw_label is None else _as_action(raw_label, low, high)
             action = agent_action
         if noise is not None and noise_std > 0.0:
-            action = np.clip(action + noise_std * half_range * noise.standard_normal(action.shape), low, high).astype(np.float32)
+            offset = exploration_offset(noise_form, noise_std, low, high, noise.standard_normal(action.shape))
+            action = np.clip(gain * action + offset, low, high).astype(np.float32)
         next_obs, r_task, terminated, truncated, next_info = env.step(action)
         done = bool(terminated or truncated)
         last = done or (max_steps is not None and len(steps) + 1 >= max_steps)

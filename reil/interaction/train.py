@@ -158,6 +158,7 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
             try:
                 ep = run_episode(env, online.policy, supervisor, seed=episode_seed(seed, ep_index),
                                  noise=noise, noise_std=config.exploration_noise,
+                                 noise_form=config.exploration_noise_form,
                                  max_steps=budget - counters["env_steps"],
                                  on_step=lambda s: (online.observe(s), bar.advance(s.f_demo)))
             except TrainingDiverged as e:
@@ -195,6 +196,7 @@ def _pretrain(env, online: OnlineLearner, supervisor: Supervisor, config: ReILCo
     while counters["pretrain_steps"] < config.pretrain_demo_steps:
         ep = run_episode(env, online.policy, demo, seed=episode_seed(seed, PRETRAIN_EPISODE_OFFSET + k),
                          noise=noise, noise_std=config.exploration_noise,
+                         noise_form=config.exploration_noise_form,
                          max_steps=config.pretrain_demo_steps - counters["pretrain_steps"],
                          on_step=lambda s: online.observe(s, n_updates=0))
         counters["pretrain_steps"] += len(ep)

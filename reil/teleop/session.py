@@ -98,6 +98,7 @@ class Session:
         self.agent = agent if agent is not None else self._default_agent(act_dim)
         self.noise = StepNoise(self.seed, act_dim, start=self.counters["env_steps"])
         self.noise_std = self.config.exploration_noise if self.config is not None else 0.0
+        self.noise_form = self.config.exploration_noise_form if self.config is not None else "additive"
         self._t_start = time.perf_counter() - self.counters["wall_time_s"]
 
     # ----------------------------------------------------------------- learner
@@ -162,7 +163,7 @@ class Session:
         quit_ = False
         try:
             run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
-                        noise_std=self.noise_std, max_steps=self.max_steps, on_step=_on_step,
+                        noise_std=self.noise_std, noise_form=self.noise_form, max_steps=self.max_steps, on_step=_on_step,
                         keep_info=self.keep_info)
         except TeleopQuit:
             quit_ = True
