@@ -1,0 +1,163 @@
+"""The authors' code's readings of the paper (`AUTHORS_CODE`, diagnostics): each does what its
+config field says, on hand-built numbers, and the defaults stay SPEC 2/3 and TD3."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import kstest
+
+from reil.algorithms.config import AUTHORS_CODE, ReILConfig, make_config
+from reil.algorithms.reil import Learner
+from reil.data.buffer import Batch, buffer_add, buffer_init
+from reil.interaction.loop import exploration_gain, exploration_offset
+
+
+def batch(n=24, seed=0):
+    rng = np.random.default_rng(seed)
+    return Batch(obs=jnp.asarray(rng.standard_normal((n, 4)), jnp.float32),
+                 action=jnp.asarray(rng.uniform(-1, 1, (n, 1)), jnp.float32), r_task=jnp.ones(n),
+                 next_obs=jnp.asarray(rng.standard_normal((n, 4)), jnp.float32), terminated=jnp.zeros(n),
+                 f_demo=jnp.asarray(rng.integers(0, 2, n), jnp.float32), f_demo_next=jnp.zeros(n))
+
+
+def learner_and_state(algo="reil", **kw):
+    learner = Learner(make_config(algo, "cartpole", **kw), 4, 1)
+    return learner, learner.init(jax.random.PRNGKey(0))
+
+
+def leaves_equal(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_defaults_are_spec_and_td3_and_the_preset_sets_the_authors_readings():
+    c = make_config("reil", "cartpole")
+    assert (c.exploration_noise_form, c.target_noise_form, c.twin_critic_init, c.actor_every_update) == (
+        "additive", "td3", "independent", False)
+    a = make_config("reil", "cartpole", **AUTHORS_CODE)
+    assert (a.exploration_noise_form, a.target_noise_form, a.twin_critic_init, a.actor_every_update) == (
+        "mixture", "mixture", "copy", True)
+    assert ReILConfig.from_dict(a.to_dict()) == a
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(exploration_noise_form="gauss"), "exploration_noise_form"), (dict(target_noise_form="ou"), "target_noise_form"),
+    (dict(twin_critic_init="same"), "twin_critic_init"), (dict(actor_every_update="yes"), "actor_every_update"),
+    (dict(exploration_noise_form="mixture", exploration_noise=1.5), "mixture"),
+])
+def test_bad_values_are_refused_with_the_field_named(bad, message):
+    with pytest.raises(ValueError, match=message):
+        make_config("reil", "cartpole", **bad)
+
+
+def test_additive_noise_is_the_scaled_normal_and_mixture_is_a_uniform_blend():
+    z = np.array([[-1.0], [0.0], [2.0]])
+    assert exploration_gain("additive", 0.2) == 1.0
+    # the scale std * half range in float32, as the loop has always had it, times the float64 draw
+    np.testing.assert_array_equal(exploration_offset("additive", 0.2, [-1.0], [1.0], z), np.float32(0.2) * z)
+    # the authors' NNActor.forward: (1 - noise) * action + noise * U(-1, 1)
+    assert exploration_gain("mixture", 0.2) == np.float32(0.8)
+    off = exploration_offset("mixture", 0.2, [-1.0], [1.0], z)
+    np.testing.assert_allclose(off[1], 0.0, atol=1e-12)  # the median normal draw is the middle action
+    assert np.all(np.abs(exploration_offset("mixture", 0.2, [-1.0], [1.0], np.array([[-40.0], [40.0]]))) <= 0.2)
+    draws = exploration_offset("mixture", 0.2, [-1.0], [1.0], np.random.default_rng(0).standard_normal(20_000))
+    assert kstest(draws, "uniform", args=(-0.2, 0.4)).pvalue > 0.01  # U(-0.2, 0.2)
+    # other bounds: the uniform spans the action box
+    off = exploration_offset("mixture", 0.5, [0.0], [4.0], np.array([-40.0, 40.0]))
+    np.testing.assert_allclose(off, [0.0, 2.0], atol=1e-9)
+
+
+def test_mixture_target_noise_is_one_uniform_draw_per_minibatch():
+    learner, state = learner_and_state(target_noise_form="mixture")
+    b, z = batch(), jnp.asarray(np.random.default_rng(1).standard_normal((24, 1)), jnp.float32)
+    c = learner.config
+    pi_next = learner.pi(state.actor_target, b.next_obs)
+    u = jax.scipy.special.ndtr(z[0])  # row 0's draw serves every row
+    next_action = (1 - c.target_noise) * pi_next + c.target_noise * (-1.0 + 2.0 * u)
+    next_q = jnp.min(learner.q(state.critic_target, b.next_obs, next_action), axis=0)
+    # no take-over and no task end in this batch: y = R_task + gamma * min Q'
+    b = b._replace(f_demo=jnp.zeros(24))
+    y = learner.critic_targets(state, b, z)
+    np.testing.assert_allclose(y, 1.0 + c.gamma * next_q, rtol=1e-6)
+    # the other rows' draws do not matter
+    np.testing.assert_array_equal(y, learner.critic_targets(state, b, z.at[1:].set(5.0)))
+
+
+def test_copied_twin_critics_start_and_stay_equal():
+    learner, state = learner_and_state(twin_critic_init="copy")
+    _, spec = learner_and_state()
+    assert leaves_equal(spec.actor, state.actor)  # the actor's initialisation does not change
+    assert not leaves_equal(jax.tree.map(lambda x: x[0], spec.critic), jax.tree.map(lambda x: x[1], spec.critic))
+    first = lambda t: jax.tree.map(lambda x: x[0], t)  # noqa: E731
+    second = lambda t: jax.tree.map(lambda x: x[1], t)  # noqa: E731
+    assert leaves_equal(first(state.critic), second(state.critic))
+    buf = buffer_init(64, 4, 1)
+    for row in zip(*batch(40)):
+        buf = buffer_add(buf, Batch(*row))
+    state, _ = learner.train(state, buf, jax.random.PRNGKey(3), 50)
+    assert leaves_equal(first(state.critic), second(state.critic))
+
+
+@pytest.mark.parametrize("algo", ["reil", "reil-only-rl"])
+def test_actor_every_update_is_bc_after_each_critic_step_and_alpha_q_every_second(algo):
+    """`train` over one block equals the authors' sequence done by hand: critic, actor without
+    Q, critic, actor with Q; the targets move after every update. Only RL has nothing to descend
+    between its Q steps: the actor stays, the targets still move."""
+    learner, state = learner_and_state(algo, actor_every_update=True)
+    buf = buffer_init(64, 4, 1)
+    for row in zip(*batch(40)):
+        buf = buffer_add(buf, Batch(*row))
+    key = jax.random.PRNGKey(5)
+    got, _ = learner.train(state, buf, key, 2)
+
+    batches, noise = learner.sample(buf, key, 2)
+    b0, b1 = (jax.tree.map(lambda x, i=i: x[i], batches) for i in range(2))
+    s, _ = learner.update_critic(state, b0, noise[0])
+    s_mid, _ = learner.update_actor(s, b0, use_q=False)
+    s, _ = learner.update_critic(s_mid, b1, noise[1])
+    want, _ = learner.update_actor(s, b1)
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=name),
+                     getattr(got, name), getattr(want, name))
+    assert not leaves_equal(s_mid.critic_target, state.critic_target)  # targets moved after update 1
+    assert leaves_equal(s_mid.actor, state.actor) == (algo == "reil-only-rl")
+
+
+def test_the_td3_schedule_moves_the_actor_and_targets_once_per_block():
+    learner, state = learner_and_state()
+    buf = buffer_init(64, 4, 1)
+    for row in zip(*batch(40)):
+        buf = buffer_add(buf, Batch(*row))
+    key = jax.random.PRNGKey(5)
+    got, _ = learner.train(state, buf, key, 2)
+    batches, noise = learner.sample(buf, key, 2)
+    s = state
+    for i in range(2):
+        s, _ = learner.update_critic(s, jax.tree.map(lambda x, i=i: x[i], batches), noise[i])
+    want, _ = learner.update_actor(s, jax.tree.map(lambda x: x[1], batches))
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=name),
+                     getattr(got, name), getattr(want, name))
+
+
+def test_the_single_update_path_follows_the_same_schedule():
+    """`update_on` (one update at a time, `lax.cond` on the counter) against `train`'s blocks."""
+    learner, state = learner_and_state(actor_every_update=True)
+    buf = buffer_init(64, 4, 1)
+    for row in zip(*batch(40)):
+        buf = buffer_add(buf, Batch(*row))
+    key = jax.random.PRNGKey(7)
+    batches, noise = learner.sample(buf, key, 4)
+    s = state
+    for i in range(4):
+        s, _ = learner.update_on(s, jax.tree.map(lambda x, i=i: x[i], batches), noise[i])
+    blocks, _ = learner.train(state, buf, key, 4)
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=name),
+                     getattr(s, name), getattr(blocks, name))
+
+
+def test_the_sequence_learner_refuses_the_authors_readings():
+    from reil.algorithms.sequence import SequenceLearner
+
+    with pytest.raises(ValueError, match="actor_every_update"):
+        SequenceLearner(make_config("reil", "nav", actor_every_update=True), obs_shape=(8,))
