@@ -25,6 +25,19 @@ def learner_and_state(algo="reil", **kw):
     return learner, learner.init(jax.random.PRNGKey(0))
 
 
+def memory(n=40):
+    buf = buffer_init(64, 4, 1)
+    for row in zip(*batch(n)):
+        buf = buffer_add(buf, Batch(*row))
+    return buf
+
+
+def assert_same_learner(got, want, rtol=1e-6, atol=1e-7):
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=name),
+                     getattr(got, name), getattr(want, name))
+
+
 def leaves_equal(a, b) -> bool:
     return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
@@ -90,9 +103,7 @@ def test_copied_twin_critics_start_and_stay_equal():
     first = lambda t: jax.tree.map(lambda x: x[0], t)  # noqa: E731
     second = lambda t: jax.tree.map(lambda x: x[1], t)  # noqa: E731
     assert leaves_equal(first(state.critic), second(state.critic))
-    buf = buffer_init(64, 4, 1)
-    for row in zip(*batch(40)):
-        buf = buffer_add(buf, Batch(*row))
+    buf = memory()
     state, _ = learner.train(state, buf, jax.random.PRNGKey(3), 50)
     assert leaves_equal(first(state.critic), second(state.critic))
 
@@ -103,9 +114,7 @@ def test_actor_every_update_is_bc_after_each_critic_step_and_alpha_q_every_secon
     Q, critic, actor with Q; the targets move after every update. Only RL has nothing to descend
     between its Q steps: the actor stays, the targets still move."""
     learner, state = learner_and_state(algo, actor_every_update=True)
-    buf = buffer_init(64, 4, 1)
-    for row in zip(*batch(40)):
-        buf = buffer_add(buf, Batch(*row))
+    buf = memory()
     key = jax.random.PRNGKey(5)
     got, _ = learner.train(state, buf, key, 2)
 
@@ -115,18 +124,14 @@ def test_actor_every_update_is_bc_after_each_critic_step_and_alpha_q_every_secon
     s_mid, _ = learner.update_actor(s, b0, use_q=False)
     s, _ = learner.update_critic(s_mid, b1, noise[1])
     want, _ = learner.update_actor(s, b1)
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=name),
-                     getattr(got, name), getattr(want, name))
+    assert_same_learner(got, want)
     assert not leaves_equal(s_mid.critic_target, state.critic_target)  # targets moved after update 1
     assert leaves_equal(s_mid.actor, state.actor) == (algo == "reil-only-rl")
 
 
 def test_the_td3_schedule_moves_the_actor_and_targets_once_per_block():
     learner, state = learner_and_state()
-    buf = buffer_init(64, 4, 1)
-    for row in zip(*batch(40)):
-        buf = buffer_add(buf, Batch(*row))
+    buf = memory()
     key = jax.random.PRNGKey(5)
     got, _ = learner.train(state, buf, key, 2)
     batches, noise = learner.sample(buf, key, 2)
@@ -134,26 +139,20 @@ def test_the_td3_schedule_moves_the_actor_and_targets_once_per_block():
     for i in range(2):
         s, _ = learner.update_critic(s, jax.tree.map(lambda x, i=i: x[i], batches), noise[i])
     want, _ = learner.update_actor(s, jax.tree.map(lambda x: x[1], batches))
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=name),
-                     getattr(got, name), getattr(want, name))
+    assert_same_learner(got, want)
 
 
 def test_the_single_update_path_follows_the_same_schedule():
     """`update_on` (one update at a time, `lax.cond` on the counter) against `train`'s blocks."""
     learner, state = learner_and_state(actor_every_update=True)
-    buf = buffer_init(64, 4, 1)
-    for row in zip(*batch(40)):
-        buf = buffer_add(buf, Batch(*row))
+    buf = memory()
     key = jax.random.PRNGKey(7)
     batches, noise = learner.sample(buf, key, 4)
     s = state
     for i in range(4):
         s, _ = learner.update_on(s, jax.tree.map(lambda x, i=i: x[i], batches), noise[i])
     blocks, _ = learner.train(state, buf, key, 4)
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=name),
-                     getattr(s, name), getattr(blocks, name))
+    assert_same_learner(s, blocks, rtol=1e-5, atol=1e-6)
 
 
 def test_the_sequence_learner_refuses_the_authors_readings():
