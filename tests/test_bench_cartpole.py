@@ -92,7 +92,9 @@ def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_fro
     episode (masked, then taken out of the batch) while seed 0 learns on for 181 steps. Each seed
     must end where `reil train` stops after the same number of episodes: same trajectory, update
     count, and parameters equal within float32 tolerance. Also with the authors' code's readings
-    (`AUTHORS_CODE`: mixture noise in the loop's and the vectorised step, the learner's schedule)."""
+    (`AUTHORS_CODE`: mixture noise in the loop's and the vectorised step, the learner's schedule);
+    then seed 1 finishes after 173 steps, frozen in a batch that does not shrink, and seed 0 runs
+    to the budget."""
     from reil.algorithms.config import AUTHORS_CODE
 
     seeds, budget, success_len = [0, 1], 200, 30

@@ -95,11 +95,11 @@ def exploration_offset(form: str, std: float, low, high, z):
     """What the noise adds to `gain * action` (float64), from standard-normal draws `z`:
     'additive', `std * N(0, 1)` scaled to half the action range; 'mixture', `std * U(low, high)`
     with the uniform made from `z` by the normal CDF. `reil.bench.vector` uses this too."""
-    from scipy.special import ndtr
-
     low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
     if form == "additive":
         return std * ((high - low) / 2.0) * z
+    from scipy.special import ndtr  # not at the top: the default (additive) path, every step of the loop, needs no scipy
+
     return std * (low + ndtr(z) * (high - low))
 
 
