@@ -55,11 +55,20 @@ def test_defaults_are_spec_and_td3_and_the_preset_sets_the_authors_readings():
 @pytest.mark.parametrize("bad, message", [
     (dict(exploration_noise_form="gauss"), "exploration_noise_form"), (dict(target_noise_form="ou"), "target_noise_form"),
     (dict(twin_critic_init="same"), "twin_critic_init"), (dict(actor_every_update="yes"), "actor_every_update"),
-    (dict(exploration_noise_form="mixture", exploration_noise=1.5), "mixture"),
+    (dict(exploration_noise_form="mixture", exploration_noise=1.5), "exploration_noise is a 'mixture' weight"),
+    (dict(target_noise_form="mixture", target_noise=1.5), "target_noise is a 'mixture' weight"),
 ])
 def test_bad_values_are_refused_with_the_field_named(bad, message):
     with pytest.raises(ValueError, match=message):
         make_config("reil", "cartpole", **bad)
+
+
+def test_a_weight_above_one_is_legal_for_the_noise_that_is_not_a_mixture():
+    # TD3 smoothing noise (a std, clipped) may exceed 1 beside mixture exploration, and the other way round.
+    c = make_config("reil", "cartpole", exploration_noise_form="mixture", target_noise=1.5)
+    assert (c.exploration_noise, c.target_noise) == (0.2, 1.5)
+    c = make_config("reil", "cartpole", target_noise_form="mixture", exploration_noise=1.5)
+    assert (c.exploration_noise, c.target_noise) == (1.5, 0.2)
 
 
 def test_additive_noise_is_the_scaled_normal_and_mixture_is_a_uniform_blend():

@@ -143,8 +143,13 @@ def validate(c: ReILConfig) -> None:
     _check(c.twin_critic_init in ("independent", "copy"),
            f"twin_critic_init must be 'independent' or 'copy', got {c.twin_critic_init!r}")
     _check(isinstance(c.actor_every_update, bool), f"actor_every_update must be a bool, got {c.actor_every_update!r}")
-    if c.exploration_noise_form == "mixture" or c.target_noise_form == "mixture":
-        _check(c.exploration_noise <= 1.0 and c.target_noise <= 1.0, "a 'mixture' noise weight must be in [0, 1]")
+    # A mixture weight is a convex weight; each noise is checked only when it is itself a mixture
+    # (a TD3 target noise of 1.5 beside mixture exploration is a legal setting).
+    if c.exploration_noise_form == "mixture":
+        _check(c.exploration_noise <= 1.0,
+               f"exploration_noise is a 'mixture' weight and must be in [0, 1], got {c.exploration_noise}")
+    if c.target_noise_form == "mixture":
+        _check(c.target_noise <= 1.0, f"target_noise is a 'mixture' weight and must be in [0, 1], got {c.target_noise}")
     _check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"hidden sizes must be >= 1, got {c.hidden}")
     _check(c.buffer_capacity >= c.batch_size, f"buffer_capacity must be >= batch_size, got {c.buffer_capacity}")
     _check(c.pretrain_demo_steps >= 0 and c.pretrain_updates >= 0, "pretrain sizes must be >= 0")
