@@ -14,7 +14,7 @@ from reil.interaction.loop import run_episode
 from reil.models.policy import actor_from_meta, load_policy
 from reil.supervisors.cartpole import (PAPER_D_GOOD, DGoodSupervisor, ExpertPolicy, expert_path, in_d_good,
                                      make_d_good, supervisor_drives)
-from reil.supervisors.train_expert import balance_successes
+from reil.supervisors.train_expert import _noise, balance_successes
 
 
 class Misguided:
@@ -143,6 +143,21 @@ def test_expert_check_noise_is_really_added():
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError):
             balance_successes(act, params, n_trials=8, noise_std=bad)
+    with pytest.raises(ValueError, match="noise form"):
+        balance_successes(act, params, n_trials=8, noise_std=0.2, noise_form="gauss")
+
+
+def test_expert_check_mixture_noise_is_the_loops_blend():
+    # The authors' form: the action is (1 - w) a + w U(-1, 1), made by the loop's own functions.
+    # At w = 1 the expert's action is gone, so the trials are a uniform random policy and fall.
+    params, meta, _ = load_policy(expert_path())
+    act = actor_from_meta(meta).apply
+    kw = _noise(0.2, 777, 5, 3, "mixture")
+    assert kw["gain"] == pytest.approx(0.8)
+    assert np.all(np.abs(np.asarray(kw["noise"])) <= 0.2) and kw["noise"].shape == (5, 3, 1)
+    assert _noise(0.0, 777, 5, 3, "mixture") == {}
+    assert balance_successes(act, params, n_trials=8, seed=777, noise_std=0.2, noise_form="mixture") == 8
+    assert balance_successes(act, params, n_trials=8, seed=777, noise_std=1.0, noise_form="mixture") == 0
 
 
 def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fails(tmp_path):

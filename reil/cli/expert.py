@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import sys
 
+from reil.algorithms.config import NOISE_FORMS  # plain data, no JAX: the parser stays quick
 from reil.cli.common import user_errors
 from reil.cli.main import UserError
 
@@ -27,6 +28,9 @@ def add_parser(sub) -> None:
     c.add_argument("--noise", type=float, default=0.0, metavar="STD",
                    help="Gaussian noise added to the expert's actions (the protocol adds 0.2 to the supervisor's: "
                         "does the expert still recover under it?); default 0: deterministic")
+    c.add_argument("--noise-form", choices=NOISE_FORMS, default="additive",
+                   help="how --noise acts (ReILConfig.exploration_noise_form): 'additive', clip(a + STD N(0,1)); "
+                        "'mixture', the authors' (1 - STD) a + STD U(-1, 1)")
     c.set_defaults(handler=_check)
 
 
@@ -63,10 +67,12 @@ def _check(args) -> int:
     from reil.models.policy import actor_from_meta
 
     act_fn = actor_from_meta(meta).apply
-    ok = balance_successes(act_fn, params, args.trials, noise_std=args.noise)
+    noise = dict(noise_std=args.noise, noise_form=args.noise_form)
+    ok = balance_successes(act_fn, params, args.trials, **noise)
     # the take-over states: how often the supervisor itself can still save the pole from there
-    print(json.dumps({"trials": args.trials, "noise": args.noise, "balanced_3000_steps": ok,
-                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, noise_std=args.noise),
+    print(json.dumps({"trials": args.trials, "noise": args.noise, "noise_form": args.noise_form,
+                      "balanced_3000_steps": ok,
+                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, **noise),
                       # how promptly it hands back where an agent parks the cart at the edge (deterministic)
                       "parked_trials": PARKED_TRIALS,
                       f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params)}))

@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import reil  # noqa: F401
-from reil.algorithms.config import make_config
+from reil.algorithms.config import NOISE_FORMS, make_config
 from reil.envs.cartpole import MAX_EPISODE_STEPS
-from reil.interaction.loop import run_episode
+from reil.interaction.loop import exploration_gain, exploration_offset, run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
@@ -49,27 +49,33 @@ def reset_states(n: int, seed: int) -> np.ndarray:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 3))
-def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS, noise=None):
+def balance_lengths(act_fn, params, states, horizon: int = MAX_EPISODE_STEPS, noise=None, gain=1.0):
     """Steps each trial stays up under the policy (vectorised over trials). `noise`, if given,
-    is (horizon, trials, act_dim), added to each action before the clip to [-1, 1], as the
-    protocol's exploration noise is added to the supervisor's actions; None: deterministic."""
+    is (horizon, trials, act_dim): the action is `clip(gain * a + noise, -1, 1)`, as the
+    protocol's exploration noise acts on the supervisor's actions; None: deterministic."""
     if noise is None:
         return steps_up(lambda s, t: act_fn(params, s), states, horizon)
-    return steps_up(lambda s, z: jnp.clip(act_fn(params, s) + z, -1.0, 1.0), states, horizon, noise)
+    return steps_up(lambda s, z: jnp.clip(gain * act_fn(params, s) + z, -1.0, 1.0), states, horizon, noise)
 
 
-def _noise(noise_std: float, seed: int, horizon: int, n_trials: int):
-    """Gaussian action noise for `balance_lengths` (CartPole's half action range is 1), or None."""
+def _noise(noise_std: float, seed: int, horizon: int, n_trials: int, form: str = "additive") -> dict:
+    """`balance_lengths`' noise keywords for the protocol's exploration noise of scale `noise_std`
+    in `form` (`ReILConfig.exploration_noise_form`, made by the loop's own functions); {} for none."""
     if not noise_std >= 0.0:  # NaN too
         raise ValueError(f"the noise std must be >= 0, got {noise_std}")
+    if form not in NOISE_FORMS:
+        raise ValueError(f"the noise form must be one of {NOISE_FORMS}, got {form!r}")
     if noise_std == 0.0:
-        return None
-    return noise_std * jax.random.normal(jax.random.PRNGKey(seed), (horizon, n_trials, 1), jnp.float32)
+        return {}
+    z = np.asarray(jax.random.normal(jax.random.PRNGKey(seed), (horizon, n_trials, 1), jnp.float32))
+    offset = exploration_offset(form, noise_std, [-1.0], [1.0], z)
+    return dict(noise=jnp.asarray(offset, jnp.float32), gain=float(exploration_gain(form, noise_std)))
 
 
-def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345, noise_std: float = 0.0) -> int:
+def balance_successes(act_fn, params, n_trials: int = 100, seed: int = 12345, noise_std: float = 0.0,
+                      noise_form: str = "additive") -> int:
     lengths = balance_lengths(act_fn, params, jnp.asarray(reset_states(n_trials, seed)), MAX_EPISODE_STEPS,
-                              _noise(noise_std, seed, MAX_EPISODE_STEPS, n_trials))
+                              **_noise(noise_std, seed, MAX_EPISODE_STEPS, n_trials, noise_form))
     return int(jnp.sum(lengths >= MAX_EPISODE_STEPS))
 
 
@@ -77,7 +83,7 @@ EDGE_TRIALS = 200  # edge-of-D_good states the expert is checked on (training ta
 
 
 def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, horizon: int = 500,
-               noise_std: float = 0.0) -> int:
+               noise_std: float = 0.0, noise_form: str = "additive") -> int:
     """Of `n_trials` states drawn on the edge of D_good (|x| 1.9-2.0 moving outwards, or the
     pole at 10-12 degrees), how many the policy keeps up for `horizon` steps."""
     rng = np.random.default_rng(seed)
@@ -88,7 +94,7 @@ def recoveries(act_fn, params, n_trials: int = EDGE_TRIALS, seed: int = 54321, h
     s[:half, 1] = sign[:half] * rng.uniform(0.0, 1.0, half)
     s[half:, 2] = sign[half:] * rng.uniform(0.17, 0.21, n_trials - half)
     lengths = balance_lengths(act_fn, params, jnp.asarray(s, jnp.float32), horizon,
-                              _noise(noise_std, seed, horizon, n_trials))
+                              **_noise(noise_std, seed, horizon, n_trials, noise_form))
     return int(jnp.sum(lengths >= horizon))
 
 
