@@ -49,13 +49,8 @@ def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = N
         raise ValueError(f"seed must be >= 0, got {seed}")
     run = {"task": task_name, "algo": algo, "seed": int(seed), "budget": budget, "config": config.to_dict(),
            "reil_version": reil.__version__}
-    if task.family == "cartpole":
-        from reil.supervisors.cartpole import SPEC_RULE, expert_record, make_d_good
-
-        rule = {**SPEC_RULE, **(supervisor or {})}
-        make_d_good(**rule)  # a clear error for a bad rule, before anything is written
-        run["supervisor"] = {"d_good": rule["d_good"], "handback": float(rule["handback"]),
-                             "expert": expert_record(Path(expert).resolve() if expert is not None else None)}
+    if task.record_supervisor is not None:
+        run["supervisor"] = task.record_supervisor(supervisor, expert)
     elif supervisor is not None or expert is not None:
         raise ValueError(f"{task_name}: only CartPole runs take another supervisor rule or expert")
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
@@ -134,12 +129,8 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
     seed, budget = int(run["seed"]), int(run["budget"])
     env = gym.make(task.env_id)
     if supervisor is None:
-        if task.family == "cartpole":
-            from reil.supervisors.cartpole import run_supervisor
-
-            supervisor = run_supervisor(run.get("supervisor"), expert)
-        else:
-            supervisor = task.make_supervisor()
+        supervisor = (task.supervisor_from_record(run.get("supervisor"), expert)
+                      if task.supervisor_from_record is not None else task.make_supervisor())
     online, counters = open_learner(rd, env)
     t_start = time.perf_counter() - counters["wall_time_s"]
 

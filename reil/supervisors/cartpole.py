@@ -105,6 +105,16 @@ def is_shipped_expert(record: dict | None) -> bool:
     return expert_key(record) == expert_record()["sha256"]
 
 
+def supervisor_record(rule: dict | None = None, expert: str | Path | None = None) -> dict:
+    """What a `reil train` run records of its supervisor (run.json "supervisor"): the rule
+    (`make_d_good`'s arguments over SPEC 3's) and `expert_record` of its expert (default the
+    shipped one). A bad rule or a missing checkpoint is a clear error, before anything is written."""
+    rule = {**SPEC_RULE, **(rule or {})}
+    make_d_good(**rule)
+    return {"d_good": rule["d_good"], "handback": float(rule["handback"]),
+            "expert": expert_record(Path(expert).resolve() if expert is not None else None)}
+
+
 def run_supervisor(record: dict | None, expert: str | Path | None = None) -> "DGoodSupervisor":
     """The supervisor of a `reil train` run from what its run.json records (`{**rule, "expert":
     expert_record}`; None: a run from before runs recorded it, SPEC 3's rule and the first
