@@ -145,6 +145,8 @@ def test_expert_check_noise_is_really_added():
             balance_successes(act, params, n_trials=8, noise_std=bad)
     with pytest.raises(ValueError, match="noise form"):
         balance_successes(act, params, n_trials=8, noise_std=0.2, noise_form="gauss")
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        balance_successes(act, params, n_trials=8, noise_std=1.5, noise_form="mixture")
 
 
 def test_expert_check_mixture_noise_is_the_loops_blend():

@@ -104,3 +104,12 @@ def test_bench_throughput_prints_the_documented_figures():
                for rep in out["repeats"])
     assert out["learner_updates_per_s"] == best
     assert_one_line_error(reil("bench", "throughput", "--repeats", "0"), "--repeats")
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--noise", "-0.1"), "--noise must be >= 0"),
+    (("--noise", "1.5", "--noise-form", "mixture"), "weight in [0, 1]"),
+    (("--trials", "0"), "--trials"),
+])
+def test_bad_expert_check_input_is_one_line_error(args, needle):
+    assert_one_line_error(reil("expert", "check", "cartpole", *args), needle)

@@ -62,6 +62,8 @@ def _check(args) -> int:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
     if not args.noise >= 0.0:
         raise UserError(f"--noise must be >= 0, got {args.noise}")
+    if args.noise_form == "mixture" and args.noise > 1.0:
+        raise UserError(f"--noise is a weight in [0, 1] with --noise-form mixture, got {args.noise}")
     with user_errors():
         params, meta, _ = load_policy(args.path or expert_path())
     from reil.models.policy import actor_from_meta

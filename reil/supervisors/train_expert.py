@@ -65,6 +65,8 @@ def _noise(noise_std: float, seed: int, horizon: int, n_trials: int, form: str =
         raise ValueError(f"the noise std must be >= 0, got {noise_std}")
     if form not in NOISE_FORMS:
         raise ValueError(f"the noise form must be one of {NOISE_FORMS}, got {form!r}")
+    if form == "mixture" and noise_std > 1.0:
+        raise ValueError(f"a 'mixture' noise weight must be in [0, 1], got {noise_std}")
     if noise_std == 0.0:
         return {}
     z = np.asarray(jax.random.normal(jax.random.PRNGKey(seed), (horizon, n_trials, 1), jnp.float32))
