@@ -304,6 +304,36 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
         nav.run(args("--out", str(online), "--resume"))
 
 
+def test_bench_nav_jobs_runs_side_by_side_with_the_rows_of_one_process(tmp_path):
+    from reil.bench import nav
+    from reil.cli.main import UserError
+
+    def args(*extra):
+        p = argparse.ArgumentParser()
+        nav.add_arguments(p)
+        return p.parse_args(["--task", "oa", "--algos", "reil,hg-dagger", "--episodes", "2", "--latent", "8",
+                             "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
+                             "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
+                             "--no-progress", "--no-figures", *extra])
+
+    def untimed(res):  # the rows without their wall-clock fields
+        return [(r["algo"], r["seed"], r["complete"], [{k: v for k, v in e.items() if not k.endswith("wall_s")}
+                                                       for e in r["episodes"]]) for r in res["runs"]]
+    nav.run(args("--out", str(tmp_path / "one")))
+    nav.run(args("--out", str(tmp_path / "two"), "--jobs", "2"))
+    one, two = (json.loads((tmp_path / d / nav.RESULTS_FILE).read_text()) for d in ("one", "two"))
+    assert [r[:2] for r in untimed(two)] == [("reil", 0), ("hg-dagger", 0)]
+    assert untimed(two) == untimed(one) and two["meta"]["complete"] is True
+    for name in ("reil-s0", "hg-dagger-s0"):  # each run kept in its directory, as in one process
+        assert len((tmp_path / "two" / nav.RUNS_DIR / name / "metrics.jsonl").read_text().splitlines()) == 2
+    nav.run(args("--out", str(tmp_path / "two"), "--jobs", "2", "--resume"))  # finished: nothing acted again
+    assert untimed(json.loads((tmp_path / "two" / nav.RESULTS_FILE).read_text())) == untimed(one)
+    with pytest.raises(UserError, match="--jobs must be >= 1"):
+        nav.run(args("--out", str(tmp_path / "x"), "--jobs", "0"))
+    with pytest.raises(UserError, match="online runs side by side"):
+        nav.run(args("--out", str(tmp_path / "x"), "--jobs", "2", "--mode", "offline"))
+
+
 def _rows(rng, n, length):
     return [{"episode": i, "task": "th", "episode_length": float(length + rng.integers(0, 3)),
              "angular_acceleration": float(rng.uniform(0, 0.1)), "supervised_steps": float(rng.integers(0, 4)),

@@ -102,6 +102,9 @@ def add_arguments(p) -> None:
     p.add_argument("--pool-algos", default=None,
                    help="offline: the algorithms whose online runs are pooled for training (default: --algos); "
                         "e.g. all three online runs pooled, with --algos reil,hg-dagger trained offline on them")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="online: run up to N (algorithm, seed) runs at once, each in a worker process pinned to "
+                        "its own core, as `reil bench cartpole --jobs`; the runs are the same as with 1")
     p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
                    help="run nothing: combine the results.json of these directories into --out")
     p.add_argument("--no-figures", action="store_true")
@@ -168,6 +171,11 @@ def run(args) -> dict:
         raise UserError(str(e)) from None
     if (args.online_from or args.pool_algos) and args.mode != "offline":
         raise UserError("--online-from and --pool-algos are about offline training; they need --mode offline")
+    if args.jobs < 1:
+        raise UserError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.jobs > 1 and args.mode != "online":
+        raise UserError("--jobs runs online runs side by side; for offline tables run the online half with "
+                        "--jobs, then --mode offline --online-from it (docs/nav.md)")
     pool_algos = _algos(args.pool_algos) if args.pool_algos else algos
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -189,20 +197,17 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     runs = []
 
-    def checkpoint(partial=None):
+    def checkpoint(*unfinished):
         meta["wall_s"] = earlier_s + time.perf_counter() - t0
-        write_results(runs + ([partial] if partial else []), meta, out, figures=False)
+        write_results(runs + list(unfinished), meta, out, figures=False)
 
-    for seed in seeds:
+    if args.jobs > 1:
+        _online_side_by_side(args, algos, seeds, tasks, settings, out, log, runs, checkpoint)
+    for seed in seeds if args.jobs == 1 else []:
         online = {}
         for algo in dict.fromkeys(algos + (pool_algos if args.mode == "offline" else [])):
             def progress(run, algo=algo, seed=seed):
-                row = run.episodes[-1]
-                if run.restored and row["episode"] == run.restored:
-                    log(f"[{algo} seed {seed}] continued after the {run.restored} episodes kept")
-                log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
-                    f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
-                    f"ok {row['success']} train {row['train_wall_s']:.1f}s")
+                _log_episode(log, algo, seed, run.episodes[-1], run.restored)
                 if algo in algos:
                     checkpoint(_run_entry(algo, seed, "online", tasks, list(run.episodes), run.wall_s,
                                           complete=False))
@@ -241,6 +246,64 @@ def run(args) -> dict:
 
 
 RUNS_DIR = "runs"
+
+
+def _log_episode(log, algo: str, seed: int, row: dict, restored: int) -> None:
+    if restored and row["episode"] == restored:
+        log(f"[{algo} seed {seed}] continued after the {restored} episodes kept")
+    log(f"[{algo} seed {seed}] ep {row['episode']} {row['task']} len {row['episode_length']:.0f} "
+        f"sup {row['supervised_steps']:.0f} err {row['action_error']:.3f} "
+        f"ok {row['success']} train {row['train_wall_s']:.1f}s")
+
+
+def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, runs: list, checkpoint) -> None:
+    """`--jobs N`: every (algorithm, seed) online run in a pinned worker, N at a time. Each run
+    keeps its run directory as in one process, so `--resume` continues it either way. The table
+    is rewritten after every episode of any run (the runs in progress marked incomplete); the
+    finished runs are listed seed by seed in `--algos` order, as one process lists them."""
+    from reil.bench.parallel import run_pinned
+    from reil.cli.main import UserError
+
+    order = {(a, s): i for i, (s, a) in enumerate((s, a) for s in seeds for a in algos)}
+    items = [(a, s, tuple(tasks), args.episodes, settings, str(_online_run_dir(args, out, a, s)))
+             for (a, s) in sorted(order, key=order.get)]
+    unfinished: dict = {}
+
+    def write() -> None:
+        runs.sort(key=lambda r: order[(r["algo"], r["seed"])])
+        checkpoint(*(unfinished[k] for k in sorted(unfinished, key=order.get)))
+
+    def progress(kind, algo, seed, episodes, wall_s, restored) -> None:
+        _log_episode(log, algo, seed, episodes[-1], restored)
+        unfinished[(algo, seed)] = _run_entry(algo, seed, "online", tasks, episodes, wall_s, complete=False)
+        write()
+
+    failed = []
+    for (algo, seed, *_, run_dir), res in run_pinned(_online_worker, items, args.jobs, progress):
+        unfinished.pop((algo, seed), None)
+        if isinstance(res, BaseException):
+            log(f"[{algo} seed {seed}] failed: {res}")
+            failed.append((algo, seed, res))
+        else:
+            if res["restored"] == len(res["episodes"]) > 0:
+                log(f"[{algo} seed {seed}] {run_dir}: all {res['restored']} episodes kept, finished")
+            runs.append(_run_entry(algo, seed, "online", tasks, res["episodes"], res["wall_s"]))
+        write()
+    if failed:  # the others' results are written; a run directory error is the user's to mend
+        algo, seed, err = failed[0]
+        if isinstance(err, ValueError):
+            raise UserError(f"[{algo} seed {seed}] {err}") from None
+        raise err
+
+
+def _online_worker(item, report) -> dict:
+    """One online run in a `run_pinned` worker; each episode's rows go to the parent."""
+    from reil.interaction.nav_online import run_online
+
+    algo, seed, tasks, episodes, settings, run_dir = item
+    r = run_online(algo, list(tasks), episodes, seed, settings, run_dir=Path(run_dir),
+                   progress=lambda run: report("episode", algo, seed, list(run.episodes), run.wall_s, run.restored))
+    return {"episodes": list(r.episodes), "wall_s": r.wall_s, "restored": r.restored}
 
 
 def _tenths(log, prefix: str):
