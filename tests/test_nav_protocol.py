@@ -253,17 +253,23 @@ def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows
     assert res["meta"]["complete"] is True and res["runs"][0]["complete"] is True and "Incomplete" not in table
 
 
+def _tiny_bench_args(*extra):
+    """`reil bench nav` arguments for two episodes of a tiny ReIL run on OA (TINY's sizes)."""
+    from reil.bench import nav
+
+    p = argparse.ArgumentParser()
+    nav.add_arguments(p)
+    return p.parse_args(["--task", "oa", "--algos", "reil", "--episodes", "2", "--latent", "8",
+                         "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
+                         "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
+                         "--no-progress", "--no-figures", *extra])
+
+
 def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_without_acting_again(tmp_path):
     from reil.bench import nav
     from reil.cli.main import UserError
 
-    def args(*extra):
-        p = argparse.ArgumentParser()
-        nav.add_arguments(p)
-        return p.parse_args(["--task", "oa", "--algos", "reil", "--episodes", "2", "--latent", "8",
-                             "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
-                             "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
-                             "--no-progress", "--no-figures", *extra])
+    args = _tiny_bench_args
     online = tmp_path / "online"
     nav.run(args("--out", str(online)))
     first = json.loads((online / nav.RESULTS_FILE).read_text())
@@ -309,12 +315,7 @@ def test_bench_nav_jobs_runs_side_by_side_with_the_rows_of_one_process(tmp_path)
     from reil.cli.main import UserError
 
     def args(*extra):
-        p = argparse.ArgumentParser()
-        nav.add_arguments(p)
-        return p.parse_args(["--task", "oa", "--algos", "reil,hg-dagger", "--episodes", "2", "--latent", "8",
-                             "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
-                             "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
-                             "--no-progress", "--no-figures", *extra])
+        return _tiny_bench_args("--algos", "reil,hg-dagger", *extra)  # the last --algos counts
 
     def untimed(res):  # the rows without their wall-clock fields
         return [(r["algo"], r["seed"], r["complete"], [{k: v for k, v in e.items() if not k.endswith("wall_s")}
