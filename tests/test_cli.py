@@ -43,6 +43,8 @@ def test_bad_train_input_is_one_line_error(tmp_path, args, needle):
     (("cartpole", "--seeds", "0"), "--seeds"),
     (("cartpole", "--set", "gamma=1.5"), "gamma"),
     (("nav", "--task", "oa", "--algos", "dagger"), "dagger"),
+    (("nav", "--task", "oa", "--jobs", "0"), "--jobs must be >= 1"),
+    (("nav", "--task", "oa", "--mode", "offline", "--jobs", "2"), "online runs side by side"),
 ])
 def test_bad_bench_input_is_one_line_error(tmp_path, args, needle):
     r = reil("bench", *args, "--out", str(tmp_path / "out"))
