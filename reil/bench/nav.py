@@ -268,12 +268,15 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
     items = [(a, s, tuple(tasks), args.episodes, settings, str(_online_run_dir(args, out, a, s)))
              for (a, s) in sorted(order, key=order.get)]
     unfinished: dict = {}
+    finished: set = set()
 
     def write() -> None:
         runs.sort(key=lambda r: order[(r["algo"], r["seed"])])
         checkpoint(*(unfinished[k] for k in sorted(unfinished, key=order.get)))
 
     def progress(kind, algo, seed, episodes, wall_s, restored) -> None:
+        if (algo, seed) in finished:  # the queue may deliver a run's last episode after its result
+            return
         _log_episode(log, algo, seed, episodes[-1], restored)
         unfinished[(algo, seed)] = _run_entry(algo, seed, "online", tasks, episodes, wall_s, complete=False)
         write()
@@ -281,6 +284,7 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
     failed = []
     for (algo, seed, *_, run_dir), res in run_pinned(_online_worker, items, args.jobs, progress):
         unfinished.pop((algo, seed), None)
+        finished.add((algo, seed))
         if isinstance(res, BaseException):
             log(f"[{algo} seed {seed}] failed: {res}")
             failed.append((algo, seed, res))
