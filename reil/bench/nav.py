@@ -274,7 +274,7 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
         runs.sort(key=lambda r: order[(r["algo"], r["seed"])])
         checkpoint(*(unfinished[k] for k in sorted(unfinished, key=order.get)))
 
-    def progress(kind, algo, seed, episodes, wall_s, restored) -> None:
+    def progress(algo, seed, episodes, wall_s, restored) -> None:
         if (algo, seed) in finished:  # the queue may deliver a run's last episode after its result
             return
         _log_episode(log, algo, seed, episodes[-1], restored)
@@ -306,7 +306,7 @@ def _online_worker(item, report) -> dict:
 
     algo, seed, tasks, episodes, settings, run_dir = item
     r = run_online(algo, list(tasks), episodes, seed, settings, run_dir=Path(run_dir),
-                   progress=lambda run: report("episode", algo, seed, list(run.episodes), run.wall_s, run.restored))
+                   progress=lambda run: report(algo, seed, list(run.episodes), run.wall_s, run.restored))
     return {"episodes": list(r.episodes), "wall_s": r.wall_s, "restored": r.restored}
 
 
