@@ -1,4 +1,5 @@
-"""`reil expert train cartpole`: train the simulated supervisor's TD3 expert (and `reil expert check`)."""
+"""`reil expert train cartpole`: train the simulated supervisor's TD3 expert (and `reil expert check`,
+`reil expert lqr`)."""
 from __future__ import annotations
 
 import json
@@ -20,6 +21,11 @@ def add_parser(sub) -> None:
     t.add_argument("--max-steps", type=int, default=150_000)
     t.add_argument("--out", default=None, help="checkpoint path (default: the packaged expert)")
     t.set_defaults(handler=_train)
+    q = esub.add_parser("lqr", help="write a saturated LQR controller as an expert checkpoint (not SPEC 3's TD3 "
+                                    "expert: a model-based supervisor for diagnostics, or to start without training one)")
+    q.add_argument("task", choices=["cartpole"])
+    q.add_argument("--out", required=True, help="checkpoint path; give it to --expert or `reil expert check --path`")
+    q.set_defaults(handler=_lqr)
     c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps, and how "
                                       "many of 200 edge-of-D_good states it recovers")
     c.add_argument("task", choices=["cartpole"])
@@ -49,6 +55,15 @@ def _train(args) -> int:
         print(f"reil: the expert did not meet its targets within --max-steps {args.max_steps}; "
               "the best checkpoint so far is at the path above", file=sys.stderr)
         return 1
+    return 0
+
+
+def _lqr(args) -> int:
+    from reil.supervisors.train_expert import write_lqr_expert
+
+    with user_errors():
+        record = write_lqr_expert(args.out)
+    print(json.dumps({"checkpoint": str(args.out), **record}))
     return 0
 
 

@@ -88,6 +88,9 @@ def pole_lost(states, max_steps: int = 60) -> np.ndarray:
     return np.asarray(lost)
 
 
+LQR_WEIGHTS = ((1.0, 1.0, 100.0, 10.0), 1.0)  # diag(Q) over (x, x_dot, theta, theta_dot), and R
+
+
 @functools.lru_cache(maxsize=1)
 def lqr_gain() -> np.ndarray:
     """Discrete LQR gain of the Euler step linearised at upright. The weights favour the angle
@@ -97,7 +100,7 @@ def lqr_gain() -> np.ndarray:
         zero_s, zero_a = jnp.zeros(4, jnp.float32), jnp.zeros(1, jnp.float32)
         a = np.asarray(jax.jacobian(lambda s: cartpole_step(s, zero_a))(zero_s), np.float64)
         b = np.asarray(jax.jacobian(lambda u: cartpole_step(zero_s, u))(zero_a), np.float64)
-    q, r = np.diag([1.0, 1.0, 100.0, 10.0]), np.eye(1)
+    q, r = np.diag(LQR_WEIGHTS[0]), LQR_WEIGHTS[1] * np.eye(1)
     p = scipy.linalg.solve_discrete_are(a, b, q, r)
     return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
 

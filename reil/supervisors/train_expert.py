@@ -24,7 +24,7 @@ from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
 from reil.supervisors.base import Supervisor
-from reil.supervisors.recoverability import rollout, steps_up
+from reil.supervisors.recoverability import LQR_WEIGHTS, lqr_gain, rollout, steps_up
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
                   updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
@@ -165,3 +165,20 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
     return result
+
+
+def write_lqr_expert(out: str | Path) -> dict:
+    """The saturated LQR controller of `reil.supervisors.recoverability` as an expert checkpoint:
+    an actor without hidden layers whose one linear layer is `-K` and whose output is clipped,
+    so `clip(-K s, -1, 1)` exactly. Not SPEC 3's supervisor (that is a TD3 expert); a model-based
+    one for diagnostics (does a prompter supervisor close the gap to the paper?) and for users who
+    want a supervisor without training one. Being a checkpoint, it goes wherever an expert goes
+    (`--expert PATH`, `reil expert check --path PATH`) and results record its SHA-256."""
+    gain = np.asarray(lqr_gain(), np.float32)  # (act_dim, obs_dim)
+    params = {"params": {"MLP_0": {"TorchDense_0": {"kernel": -gain.T, "bias": np.zeros(gain.shape[0], np.float32)}}}}
+    record = {"controller": "saturated discrete LQR of the Euler step linearised at upright",
+              "Q_diag": list(LQR_WEIGHTS[0]), "R": LQR_WEIGHTS[1], "gain": gain.tolist()}
+    save_policy(out, params, {"act_dim": int(gain.shape[0]), "hidden": [], "activation": "silu", "squash": "clip",
+                              "low": [-1.0], "high": [1.0],
+                              "trained_with": {"command": "reil expert lqr cartpole", **record}})
+    return record
