@@ -175,3 +175,33 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     _, meta, _ = load_policy(out)
     assert meta["trained_with"]["met_targets"] is False
     assert meta["trained_with"]["parked_handed_back_of_100"] == res["parked_handed_back_of_100"]
+
+
+def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tmp_path):
+    from reil.supervisors.recoverability import lqr_policy
+
+    out = tmp_path / "lqr.msgpack"
+    r = subprocess.run([sys.executable, "-m", "reil", "expert", "lqr", "cartpole", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    printed = json.loads(r.stdout)
+    assert printed["checkpoint"] == str(out) and printed["Q_diag"] == [1.0, 1.0, 100.0, 10.0]
+    params, meta, act = load_policy(out)
+    assert meta["hidden"] == [] and meta["squash"] == "clip"
+    assert meta["trained_with"]["command"] == "reil expert lqr cartpole"
+    # the checkpoint's actor is clip(-K s, -1, 1): equal to the oracle's controller, saturating
+    # on large states and linear near upright
+    s = np.random.default_rng(0).normal(0.0, [1.0, 1.0, 0.3, 2.0], (256, 4)).astype(np.float32)
+    a = np.asarray(act(params, s))
+    np.testing.assert_allclose(a, np.asarray(lqr_policy(jnp.asarray(s))), atol=1e-6)
+    assert (np.abs(a) == 1.0).any() and (np.abs(a) < 1.0).any()
+    # as the supervisor's policy it takes over outside D_good and acts with the LQR's action
+    sup = DGoodSupervisor(ExpertPolicy(out))
+    far = np.array([0.0, 0.0, 0.25, 0.0], np.float32)
+    # (the pole 14 degrees to the right: full force to the right, under the lean)
+    assert sup.wants_control(far) and float(sup.act(far)[0]) == 1.0
+    # `reil expert check` takes it like any checkpoint: it hands back every parked cart
+    r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--path", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["parked_handed_back_within_50"] == 100

@@ -458,3 +458,29 @@ def test_table_shows_each_online_run_in_blocks_of_ten_with_the_take_over_causes(
     del rows[10]["takeovers"]  # a row from before take-overs were recorded
     assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows}])[-1].endswith(
         "| heading 7, not recorded |")
+
+
+def test_bench_nav_jobs_workers_send_each_episode_once_and_the_kept_ones_first(tmp_path):
+    # a worker's messages carry only the episodes the parent has not had (the kept ones of a
+    # resumed run with the first): together they are the run's rows, and none grows with the run
+    from reil.bench import nav
+
+    item = ("reil", 0, ("oa",), 2, nav._settings(_tiny_bench_args()), str(tmp_path / "reil-s0"))
+    sent = []
+    res = nav._online_worker(item, lambda *msg: sent.append(msg))
+    assert [len(m[2]) for m in sent] == [1, 1]
+    assert [row for m in sent for row in m[2]] == res["episodes"] and len(res["episodes"]) == 2
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(*msg):  # the worker is stopped after its first episode (Ctrl-C, a crash)
+        raise Stop
+
+    other = item[:5] + (str(tmp_path / "stopped"),)
+    with pytest.raises(Stop):
+        nav._online_worker(other, stop_after_first)
+    sent.clear()
+    res = nav._online_worker(other, lambda *msg: sent.append(msg))  # resumed: episode 0 kept, 1 new
+    assert res["restored"] == 1 and [len(m[2]) for m in sent] == [2]
+    assert sent[0][2] == res["episodes"] and [e["episode"] for e in res["episodes"]] == [0, 1]

@@ -269,14 +269,17 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
              for (a, s) in sorted(order, key=order.get)]
     unfinished: dict = {}
     finished: set = set()
+    rows: dict = {}  # the episodes each run has reported so far (a worker sends only its new ones)
 
     def write() -> None:
         runs.sort(key=lambda r: order[(r["algo"], r["seed"])])
         checkpoint(*(unfinished[k] for k in sorted(unfinished, key=order.get)))
 
-    def progress(algo, seed, episodes, wall_s, restored) -> None:
+    def progress(algo, seed, new_episodes, wall_s, restored) -> None:
         if (algo, seed) in finished:  # the queue may deliver a run's last episode after its result
             return
+        episodes = rows.setdefault((algo, seed), [])
+        episodes.extend(new_episodes)
         _log_episode(log, algo, seed, episodes[-1], restored)
         unfinished[(algo, seed)] = _run_entry(algo, seed, "online", tasks, episodes, wall_s, complete=False)
         write()
@@ -301,12 +304,20 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
 
 
 def _online_worker(item, report) -> dict:
-    """One online run in a `run_pinned` worker; each episode's rows go to the parent."""
+    """One online run in a `run_pinned` worker. After each episode the rows the parent has not
+    had yet go to it (the kept ones of a resumed run with the first): the messages stay the size
+    of an episode instead of growing with the run."""
     from reil.interaction.nav_online import run_online
 
     algo, seed, tasks, episodes, settings, run_dir = item
-    r = run_online(algo, list(tasks), episodes, seed, settings, run_dir=Path(run_dir),
-                   progress=lambda run: report(algo, seed, list(run.episodes), run.wall_s, run.restored))
+    sent = 0
+
+    def progress(run) -> None:
+        nonlocal sent
+        report(algo, seed, list(run.episodes)[sent:], run.wall_s, run.restored)
+        sent = len(run.episodes)
+
+    r = run_online(algo, list(tasks), episodes, seed, settings, run_dir=Path(run_dir), progress=progress)
     return {"episodes": list(r.episodes), "wall_s": r.wall_s, "restored": r.restored}
 
 
