@@ -117,6 +117,8 @@ def test_expert_check_reports_balance_and_edge_recoveries():
     # with the cart parked just outside D_good the shipped expert brings it back inside within
     # 50 steps in 91 of 100 states (the trainer requires 50; the first shipped expert managed 42)
     assert out["parked_trials"] == 100 and out["parked_handed_back_within_50"] == 91
+    # near upright it pushes with 0.57 on average, a bang-bang habit (the LQR: 0.16)
+    assert out["upright_scale"] == 0.05 and out["upright_mean_abs_action"] == 0.572
     # under the protocol's 0.2 noise on the supervisor's actions it still recovers them
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--noise", "0.2"],
                        capture_output=True, text=True, timeout=300)
@@ -204,4 +206,15 @@ def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tm
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--path", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["parked_handed_back_within_50"] == 100
+    checked = json.loads(r.stdout)
+    assert checked["parked_handed_back_within_50"] == 100 and checked["upright_mean_abs_action"] == 0.164
+
+
+def test_upright_effort_is_the_mean_push_near_upright():
+    from reil.supervisors.train_expert import upright_effort
+
+    # doing nothing pushes 0, bang-bang pushes 1, a linear law in between and in proportion
+    assert upright_effort(lambda p, s: jnp.zeros(s.shape[:-1] + (1,)), None) == 0.0
+    assert upright_effort(lambda p, s: jnp.sign(s[..., 2:3]), None) == 1.0
+    half = upright_effort(lambda p, s: s[..., 2:3] / (0.05 * 12 * math.pi / 180), None)  # |U(-1, 1)|: 0.5
+    assert abs(half - 0.5) < 0.03

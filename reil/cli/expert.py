@@ -70,8 +70,8 @@ def _lqr(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import (EDGE_TRIALS, PARKED_TRIALS, PARKED_WITHIN, balance_successes,
-                                               parked_handbacks, recoveries)
+    from reil.supervisors.train_expert import (EDGE_TRIALS, PARKED_TRIALS, PARKED_WITHIN, UPRIGHT_SCALE,
+                                               balance_successes, parked_handbacks, recoveries, upright_effort)
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
@@ -92,5 +92,8 @@ def _check(args) -> int:
                       "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, **noise),
                       # how promptly it hands back where an agent parks the cart at the edge (deterministic)
                       "parked_trials": PARKED_TRIALS,
-                      f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params)}))
+                      f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params),
+                      # how hard it pushes where there is almost nothing to do: what its labels ask
+                      # an imitating agent to learn near upright (deterministic)
+                      "upright_scale": UPRIGHT_SCALE, "upright_mean_abs_action": upright_effort(act_fn, params)}))
     return 0

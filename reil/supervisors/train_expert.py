@@ -120,6 +120,22 @@ def parked_handbacks(act_fn, params, n_trials: int = PARKED_TRIALS, seed: int = 
     return int(jnp.sum(back <= within))
 
 
+UPRIGHT_TRIALS, UPRIGHT_SCALE = 1000, 0.05
+
+
+def upright_effort(act_fn, params, n_trials: int = UPRIGHT_TRIALS, seed: int = 99, scale: float = UPRIGHT_SCALE) -> float:
+    """Mean |action| over `n_trials` states drawn uniformly within `scale` of D_good's half-widths
+    around upright, where a balancing controller has almost nothing to do. A smooth one (the LQR:
+    0.16) answers small states with small forces; a bang-bang one pushes hard either way (the
+    first shipped expert: 1.0). It is what an agent that learns from the supervisor's actions
+    has to imitate there."""
+    from reil.supervisors.cartpole import SPEC_D_GOOD as d
+
+    half = np.array([d.x, d.x_dot, d.theta, d.theta_dot], np.float32) * scale
+    s = np.random.default_rng(seed).uniform(-1.0, 1.0, (n_trials, 4)).astype(np.float32) * half
+    return round(float(jnp.mean(jnp.abs(act_fn(params, jnp.asarray(s))))), 3)
+
+
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
                           eval_every: int = 2_000, recover_target: int = 150, parked_target: int = PARKED_TARGET,
                           log=print) -> dict:
