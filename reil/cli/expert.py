@@ -26,8 +26,9 @@ def add_parser(sub) -> None:
     q.add_argument("task", choices=["cartpole"])
     q.add_argument("--out", required=True, help="checkpoint path; give it to --expert or `reil expert check --path`")
     q.set_defaults(handler=_lqr)
-    c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps, and how "
-                                      "many of 200 edge-of-D_good states it recovers")
+    c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps, how many "
+                                      "of 200 edge-of-D_good states it recovers, how many of 100 parked carts it "
+                                      "hands back within 50 steps, and how hard it pushes near upright")
     c.add_argument("task", choices=["cartpole"])
     c.add_argument("--trials", type=int, default=100)
     c.add_argument("--path", default=None)
