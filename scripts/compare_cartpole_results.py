@@ -5,12 +5,14 @@ and a diagnostic made with another supervisor rule or expert, which do not merge
     python scripts/compare_cartpole_results.py docs/results/cartpole docs/results/cartpole/diagnostics/reil-expert-s2
 
 Prints JSON: for every algorithm in both (on the seeds both ran), success counts, supervised
-steps mean (std) over successful runs, mean episodes, Welch's t-test B against A, and
+steps mean (std) and median over successful runs, mean episodes, Welch's t-test B against A, and
 `identical_runs`: the seeds whose runs are the same episode for episode (a rerun's check).
 """
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from reil.bench import report
 from reil.bench.cartpole import setting_default
@@ -47,6 +49,9 @@ def main(argv: list[str]) -> int:
             out.setdefault(algo, {"seeds": sorted(seeds)})[name] = {
                 "dir": argv[1 if name == "a" else 2], "success": s["success"], "n": s["n"],
                 "supervised_mean": s["supervised_mean"], "supervised_std": s["supervised_std"],
+                # a few long runs can hold up the mean (the median says what a typical run needed)
+                "supervised_median": (float(np.median([r["supervised_steps"] for r in sides[name]]))
+                                      if sides[name] else None),
                 "episodes_mean": s["episodes_mean"],
                 # files from before a setting was recorded were made with its default
                 **{k: res["meta"].get(k) or setting_default(k) for k in ("supervisor", "expert")}}

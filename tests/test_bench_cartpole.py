@@ -335,6 +335,10 @@ def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path
     assert out["seeds"] == [0, 1] and out["a"]["n"] == out["b"]["n"] == 2
     assert out["a"]["expert"]["sha256"] == expert_record()["sha256"] != out["b"]["expert"]["sha256"]
     assert set(out["welch_b_vs_a"]) == {"t", "p"}
+    for side in ("a", "b"):  # the median over successful runs (None without one)
+        won = [r["supervised_steps"] for r in json.loads((tmp_path / side / "results.json").read_text())["runs"]
+               if r["success"]]
+        assert out[side]["supervised_median"] == (float(np.median(won)) if won else None)
     r = script("compare_cartpole_results.py", tmp_path / "a", tmp_path / "a")  # a rerun's check: itself
     assert json.loads(r.stdout)["hg-dagger"]["identical_runs"] == {"n": 2, "of": 2, "seeds": [0, 1]}
 
