@@ -269,7 +269,6 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
              for (a, s) in sorted(order, key=order.get)]
     unfinished: dict = {}
     finished: set = set()
-    rows: dict = {}  # the episodes each run has reported so far (a worker sends only its new ones)
 
     def write() -> None:
         runs.sort(key=lambda r: order[(r["algo"], r["seed"])])
@@ -278,8 +277,8 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
     def progress(algo, seed, new_episodes, wall_s, restored) -> None:
         if (algo, seed) in finished:  # the queue may deliver a run's last episode after its result
             return
-        episodes = rows.setdefault((algo, seed), [])
-        episodes.extend(new_episodes)
+        # a worker sends only the episodes it has not sent before: add them to what it sent
+        episodes = [*unfinished.get((algo, seed), {}).get("episodes", []), *new_episodes]
         _log_episode(log, algo, seed, episodes[-1], restored)
         unfinished[(algo, seed)] = _run_entry(algo, seed, "online", tasks, episodes, wall_s, complete=False)
         write()
@@ -314,7 +313,7 @@ def _online_worker(item, report) -> dict:
 
     def progress(run) -> None:
         nonlocal sent
-        report(algo, seed, list(run.episodes)[sent:], run.wall_s, run.restored)
+        report(algo, seed, run.episodes[sent:], run.wall_s, run.restored)
         sent = len(run.episodes)
 
     r = run_online(algo, list(tasks), episodes, seed, settings, run_dir=Path(run_dir), progress=progress)

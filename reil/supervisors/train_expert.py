@@ -24,6 +24,7 @@ from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.policy import save_policy
 from reil.supervisors.base import Supervisor
+from reil.supervisors.cartpole import SPEC_D_GOOD
 from reil.supervisors.recoverability import LQR_WEIGHTS, lqr_gain, rollout, steps_up
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
@@ -129,8 +130,7 @@ def upright_effort(act_fn, params, n_trials: int = UPRIGHT_TRIALS, seed: int = 9
     0.16) answers small states with small forces; a bang-bang one pushes hard either way (the
     first shipped expert: 1.0). It is what an agent that learns from the supervisor's actions
     has to imitate there."""
-    from reil.supervisors.cartpole import SPEC_D_GOOD as d
-
+    d = SPEC_D_GOOD
     half = np.array([d.x, d.x_dot, d.theta, d.theta_dot], np.float32) * scale
     s = np.random.default_rng(seed).uniform(-1.0, 1.0, (n_trials, 4)).astype(np.float32) * half
     return round(float(jnp.mean(jnp.abs(act_fn(params, jnp.asarray(s))))), 3)
