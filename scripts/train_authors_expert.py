@@ -41,8 +41,7 @@ def main(argv=None) -> int:
     from reil.bench.cartpole import run_algo
     from reil.models.policy import actor_from_meta, save_policy
     from reil.supervisors.cartpole import DGood
-    from reil.supervisors.train_expert import (EDGE_TRIALS, PARKED_TRIALS, balance_successes, parked_handbacks,
-                                               recoveries)
+    from reil.supervisors.train_expert import expert_report
 
     seeds = [int(s) for s in args.seeds.split(",")]
     overrides = {**AUTHORS_EXPERT, **AUTHORS_CODE}
@@ -66,10 +65,7 @@ def main(argv=None) -> int:
         actor = jax.tree.map(lambda x: np.asarray(x)[i], res["state"].learner.actor)
         lengths = run["episode_lengths"]
         row = {"seed": run["seed"], "balanced_3000_episode": run["success"], "env_steps": run["env_steps"],
-               "episodes": run["episodes"], "last_10_lengths": lengths[-10:],
-               "balanced_of_100": balance_successes(act_fn, actor),
-               f"recovered_of_{EDGE_TRIALS}": recoveries(act_fn, actor),
-               f"parked_handed_back_of_{PARKED_TRIALS}": parked_handbacks(act_fn, actor)}
+               "episodes": run["episodes"], "last_10_lengths": lengths[-10:], **expert_report(act_fn, actor)}
         path = out / f"authors-recipe-s{run['seed']}.msgpack"
         save_policy(path, actor, {**meta, "trained_with": {
             "command": "python scripts/train_authors_expert.py " + " ".join(argv or sys.argv[1:]),

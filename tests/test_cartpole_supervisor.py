@@ -176,7 +176,9 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     assert res["met_targets"] is False and res["env_steps"] >= 2000
     _, meta, _ = load_policy(out)
     assert meta["trained_with"]["met_targets"] is False
-    assert meta["trained_with"]["parked_handed_back_of_100"] == res["parked_handed_back_of_100"]
+    assert meta["trained_with"]["parked_handed_back_within_50"] == res["parked_handed_back_within_50"]
+    # the trainer records the same four checks under the same names as `reil expert check`
+    assert res["edge_trials"] == 200 and 0 <= res["upright_mean_abs_action"] <= 1.0
 
 
 def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tmp_path):

@@ -71,8 +71,7 @@ def _lqr(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import (EDGE_TRIALS, PARKED_TRIALS, PARKED_WITHIN, UPRIGHT_SCALE,
-                                               balance_successes, parked_handbacks, recoveries, upright_effort)
+    from reil.supervisors.train_expert import expert_report
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")
@@ -85,16 +84,5 @@ def _check(args) -> int:
     from reil.models.policy import actor_from_meta
 
     act_fn = actor_from_meta(meta).apply
-    noise = dict(noise_std=args.noise, noise_form=args.noise_form)
-    ok = balance_successes(act_fn, params, args.trials, **noise)
-    # the take-over states: how often the supervisor itself can still save the pole from there
-    print(json.dumps({"trials": args.trials, "noise": args.noise, "noise_form": args.noise_form,
-                      "balanced_3000_steps": ok,
-                      "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, **noise),
-                      # how promptly it hands back where an agent parks the cart at the edge (deterministic)
-                      "parked_trials": PARKED_TRIALS,
-                      f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params),
-                      # how hard it pushes where there is almost nothing to do: what its labels ask
-                      # an imitating agent to learn near upright (deterministic)
-                      "upright_scale": UPRIGHT_SCALE, "upright_mean_abs_action": upright_effort(act_fn, params)}))
+    print(json.dumps(expert_report(act_fn, params, args.trials, args.noise, args.noise_form)))
     return 0

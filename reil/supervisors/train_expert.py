@@ -136,6 +136,23 @@ def upright_effort(act_fn, params, n_trials: int = UPRIGHT_TRIALS, seed: int = 9
     return round(float(jnp.mean(jnp.abs(act_fn(params, jnp.asarray(s))))), 3)
 
 
+def expert_report(act_fn, params, trials: int = 100, noise_std: float = 0.0, noise_form: str = "additive") -> dict:
+    """The four checks of an expert, under one set of names (`reil expert check`, the trainer's
+    targets and record, `scripts/train_authors_expert.py`): how many of `trials` resets it
+    balances for 3000 steps and how many of the edge-of-D_good states it keeps up, both under
+    the protocol's exploration noise if given (the take-over states: can the supervisor itself
+    still save the pole from there?); how promptly it hands back a cart parked at the edge; how
+    hard it pushes near upright, which is what its labels ask an imitating agent to learn there.
+    The last two are deterministic."""
+    noise = dict(noise_std=noise_std, noise_form=noise_form)
+    return {"trials": trials, "noise": noise_std, "noise_form": noise_form,
+            "balanced_3000_steps": balance_successes(act_fn, params, trials, **noise),
+            "edge_trials": EDGE_TRIALS, "edge_recovered": recoveries(act_fn, params, **noise),
+            "parked_trials": PARKED_TRIALS,
+            f"parked_handed_back_within_{PARKED_WITHIN}": parked_handbacks(act_fn, params),
+            "upright_scale": UPRIGHT_SCALE, "upright_mean_abs_action": upright_effort(act_fn, params)}
+
+
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
                           eval_every: int = 2_000, recover_target: int = 150, parked_target: int = PARKED_TARGET,
                           log=print) -> dict:
@@ -158,19 +175,18 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
         ep += 1
         if steps >= next_eval:
             next_eval = steps + eval_every
-            ok = balance_successes(act_fn, online.state.actor)
-            rec = recoveries(act_fn, online.state.actor)
-            parked = parked_handbacks(act_fn, online.state.actor)
+            report = expert_report(act_fn, online.state.actor)
+            ok, rec = report["balanced_3000_steps"], report["edge_recovered"]
+            parked = report[f"parked_handed_back_within_{PARKED_WITHIN}"]
             log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/{EDGE_TRIALS} "
-                f"parked handed back {parked}/{PARKED_TRIALS}")
+                f"parked handed back {parked}/{PARKED_TRIALS} upright effort {report['upright_mean_abs_action']}")
             done = ok >= target and rec >= recover_target and parked >= parked_target
             score = ok + rec + parked
             # keep the best so far (what a run that never meets the targets leaves behind), and
             # always the one that meets them, which ends the run
             if score > best or done:
                 best = max(best, score)
-                result = {"env_steps": steps, "episodes": ep, "balanced_of_100": ok, "recovered_of_200": rec,
-                          f"parked_handed_back_of_{PARKED_TRIALS}": parked, "met_targets": done, "seed": seed}
+                result = {"env_steps": steps, "episodes": ep, **report, "met_targets": done, "seed": seed}
                 save_policy(out, online.state.actor, {
                     "act_dim": learner.act_dim, "hidden": list(config.hidden), "activation": config.activation,
                     "squash": config.squash, "low": list(learner.low), "high": list(learner.high),
