@@ -39,7 +39,8 @@ def main(argv=None) -> int:
     import reil  # noqa: F401
     from reil.algorithms.config import AUTHORS_CODE
     from reil.bench.cartpole import run_algo
-    from reil.models.policy import actor_from_meta, save_policy
+    from reil.models.mlp import Actor
+    from reil.models.policy import actor_meta, save_policy
     from reil.supervisors.cartpole import DGood
     from reil.supervisors.train_expert import expert_report
 
@@ -57,9 +58,8 @@ def main(argv=None) -> int:
     res = run_algo("reil-only-rl", seeds, args.budget, chunk=args.chunk, overrides=overrides, keep_state=True,
                    d_good=nobody, progress=progress)
     cfg = res["config"]
-    meta = {"act_dim": 1, "hidden": list(cfg["hidden"]), "activation": cfg["activation"], "squash": cfg["squash"],
-            "low": [-1.0], "high": [1.0]}
-    act_fn = actor_from_meta(meta).apply
+    net = Actor(act_dim=1, hidden=tuple(cfg["hidden"]), activation=cfg["activation"], squash=cfg["squash"])
+    act_fn = net.apply
     rows = []
     for i, run in enumerate(res["runs"]):
         actor = jax.tree.map(lambda x: np.asarray(x)[i], res["state"].learner.actor)
@@ -67,10 +67,10 @@ def main(argv=None) -> int:
         row = {"seed": run["seed"], "balanced_3000_episode": run["success"], "env_steps": run["env_steps"],
                "episodes": run["episodes"], "last_10_lengths": lengths[-10:], **expert_report(act_fn, actor)}
         path = out / f"authors-recipe-s{run['seed']}.msgpack"
-        save_policy(path, actor, {**meta, "trained_with": {
+        save_policy(path, actor, actor_meta(net, trained_with={
             "command": "python scripts/train_authors_expert.py " + " ".join(argv or sys.argv[1:]),
             "recipe": "the authors' train_expert.py: reil-only-rl, PAPER_HPARAMS['cartpole'] with "
-                      + json.dumps(overrides, sort_keys=True), **row}})
+                      + json.dumps(overrides, sort_keys=True), **row}))
         row["checkpoint"] = str(path)
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -11,7 +11,7 @@ import pytest
 
 import reil  # noqa: F401
 from reil.interaction.loop import run_episode
-from reil.models.policy import actor_from_meta, load_policy
+from reil.models.policy import actor_from_meta, actor_meta, load_policy
 from reil.supervisors.cartpole import (PAPER_D_GOOD, DGoodSupervisor, ExpertPolicy, expert_path, in_d_good,
                                      make_d_good, supervisor_drives)
 from reil.supervisors.train_expert import _noise, balance_successes
@@ -103,6 +103,8 @@ def test_shipped_expert_balances_3000_steps_from_reset():
 
     assert balance_successes(actor_from_meta(meta).apply, params, n_trials=40, seed=777) >= 38
     assert meta["trained_with"]["command"].startswith("reil expert train cartpole")
+    # the metadata is `actor_meta` of the actor it rebuilds: the writers' one format
+    assert actor_meta(actor_from_meta(meta), trained_with=meta["trained_with"]) == meta
 
 
 def test_expert_check_reports_balance_and_edge_recoveries():

@@ -7,8 +7,17 @@ from pathlib import Path
 
 import flax.serialization
 import jax
+import numpy as np
 
 from reil.models.mlp import Actor
+
+
+def actor_meta(actor: Actor, **extra) -> dict:
+    """A checkpoint's metadata for `actor` (what `actor_from_meta` rebuilds it from), plus `extra`
+    (e.g. `trained_with`: how it was made)."""
+    bound = lambda b: [float(x) for x in np.broadcast_to(np.asarray(b, np.float32), (actor.act_dim,))]  # noqa: E731
+    return {"act_dim": int(actor.act_dim), "hidden": [int(h) for h in actor.hidden], "activation": actor.activation,
+            "squash": actor.squash, "low": bound(actor.low), "high": bound(actor.high), **extra}
 
 
 def actor_from_meta(meta: dict) -> Actor:

@@ -22,7 +22,8 @@ from reil.envs.cartpole import MAX_EPISODE_STEPS
 from reil.interaction.loop import exploration_gain, exploration_offset, run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
-from reil.models.policy import save_policy
+from reil.models.mlp import Actor
+from reil.models.policy import actor_meta, save_policy
 from reil.supervisors.base import Supervisor
 from reil.supervisors.cartpole import SPEC_D_GOOD
 from reil.supervisors.recoverability import LQR_WEIGHTS, lqr_gain, rollout, steps_up
@@ -187,12 +188,8 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
             if score > best or done:
                 best = max(best, score)
                 result = {"env_steps": steps, "episodes": ep, **report, "met_targets": done, "seed": seed}
-                save_policy(out, online.state.actor, {
-                    "act_dim": learner.act_dim, "hidden": list(config.hidden), "activation": config.activation,
-                    "squash": config.squash, "low": list(learner.low), "high": list(learner.high),
-                    "trained_with": {"command": f"reil expert train cartpole --seed {seed}", **result,
-                                     "td3": {k: v for k, v in EXPERT_TD3.items()}},
-                })
+                save_policy(out, online.state.actor, actor_meta(learner.actor_net, trained_with={
+                    "command": f"reil expert train cartpole --seed {seed}", **result, "td3": dict(EXPERT_TD3)}))
             if done:
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
@@ -210,7 +207,6 @@ def write_lqr_expert(out: str | Path) -> dict:
     params = {"params": {"MLP_0": {"TorchDense_0": {"kernel": -gain.T, "bias": np.zeros(gain.shape[0], np.float32)}}}}
     record = {"controller": "saturated discrete LQR of the Euler step linearised at upright",
               "Q_diag": list(LQR_WEIGHTS[0]), "R": LQR_WEIGHTS[1], "gain": gain.tolist()}
-    save_policy(out, params, {"act_dim": int(gain.shape[0]), "hidden": [], "activation": "silu", "squash": "clip",
-                              "low": [-1.0], "high": [1.0],
-                              "trained_with": {"command": "reil expert lqr cartpole", **record}})
+    actor = Actor(act_dim=int(gain.shape[0]), hidden=(), squash="clip", low=-1.0, high=1.0)
+    save_policy(out, params, actor_meta(actor, trained_with={"command": "reil expert lqr cartpole", **record}))
     return record
