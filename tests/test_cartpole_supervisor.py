@@ -171,7 +171,7 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     # three targets, still leaves its best checkpoint, says so and exits 1 (a user must not ship it)
     out = tmp_path / "e.msgpack"
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "train", "cartpole", "--max-steps", "2500",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--set", "actor_lr=0.0005", "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 1, r.stderr
     assert "did not meet its targets" in r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -181,6 +181,9 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     assert meta["trained_with"]["parked_handed_back_within_50"] == res["parked_handed_back_within_50"]
     # the trainer records the same four checks under the same names as `reil expert check`
     assert res["edge_trials"] == 200 and 0 <= res["upright_mean_abs_action"] <= 1.0
+    # --set changes the expert's TD3 settings and the checkpoint says so
+    assert meta["trained_with"]["td3"]["actor_lr"] == 0.0005 and meta["trained_with"]["td3"]["batch_size"] == 128
+    assert meta["trained_with"]["command"] == "reil expert train cartpole --seed 0 --set actor_lr=0.0005"
 
 
 def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tmp_path):

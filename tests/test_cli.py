@@ -115,3 +115,15 @@ def test_bench_throughput_prints_the_documented_figures():
 ])
 def test_bad_expert_check_input_is_one_line_error(args, needle):
     assert_one_line_error(reil("expert", "check", "cartpole", *args), needle)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--set", "nonsense=1"), "unknown config field"),
+    (("--set", "gamma=1.5"), "gamma"),
+    (("--set", "actor_lr"), "key=value"),
+    (("--max-steps", "0"), "--max-steps"),
+])
+def test_bad_expert_train_input_is_one_line_error(tmp_path, args, needle):
+    out = tmp_path / "e.msgpack"
+    assert_one_line_error(reil("expert", "train", "cartpole", "--out", str(out), *args), needle)
+    assert not out.exists() and not out.with_suffix(".json").exists(), "nothing may be written on bad input"

@@ -6,7 +6,7 @@ import json
 import sys
 
 from reil.algorithms.config import NOISE_FORMS  # plain data, no JAX: the parser stays quick
-from reil.cli.common import user_errors
+from reil.cli.common import parse_overrides, user_errors
 from reil.cli.main import UserError
 
 
@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--max-steps", type=int, default=150_000)
     t.add_argument("--out", default=None, help="checkpoint path (default: the packaged expert)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a field of the expert's TD3 settings (EXPERT_TD3), e.g. --set actor_lr=1e-4; "
+                        "recorded in the checkpoint's metadata")
     t.set_defaults(handler=_train)
     q = esub.add_parser("lqr", help="write a saturated LQR controller as an expert checkpoint (not SPEC 3's TD3 "
                                     "expert: a model-based supervisor for diagnostics, or to start without training one)")
@@ -49,7 +52,7 @@ def _train(args) -> int:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     out = args.out or expert_path()
     with user_errors():
-        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps)
+        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps, overrides=parse_overrides(args.set))
     print(json.dumps({"checkpoint": str(out), **r}))
     if not r.get("met_targets"):
         # the best checkpoint so far is still written, but it is not an expert the protocol can use

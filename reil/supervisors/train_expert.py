@@ -8,6 +8,7 @@ the deterministic policy balances the full 3000 steps from reset in `target` of 
 from __future__ import annotations
 
 import functools
+import json
 import time
 from pathlib import Path
 
@@ -156,11 +157,15 @@ def expert_report(act_fn, params, trials: int = 100, noise_std: float = 0.0, noi
 
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
                           eval_every: int = 2_000, recover_target: int = 150, parked_target: int = PARKED_TARGET,
-                          log=print) -> dict:
+                          overrides: dict | None = None, log=print) -> dict:
+    """Train until the expert meets the three targets or `max_steps` run out; the best checkpoint
+    so far is at `out` either way. `overrides` change fields of `EXPERT_TD3` (or any other
+    `ReILConfig` field); the checkpoint records the settings it was trained with."""
     from reil.interaction.train import make_learner
 
     env = gym.make("reil/ContinuousCartPole-v0")
-    config = make_config("reil-only-rl", "cartpole", **EXPERT_TD3)
+    td3 = {**EXPERT_TD3, **(overrides or {})}
+    config = make_config("reil-only-rl", "cartpole", **td3)
     learner = make_learner(config, env)
     online = OnlineLearner(learner, seed)
     sup = NoSupervisor()
@@ -189,7 +194,9 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
                 best = max(best, score)
                 result = {"env_steps": steps, "episodes": ep, **report, "met_targets": done, "seed": seed}
                 save_policy(out, online.state.actor, actor_meta(learner.actor_net, trained_with={
-                    "command": f"reil expert train cartpole --seed {seed}", **result, "td3": dict(EXPERT_TD3)}))
+                    "command": f"reil expert train cartpole --seed {seed}"
+                    + "".join(f" --set {k}={json.dumps(v)}" for k, v in (overrides or {}).items()),
+                    **result, "td3": td3}))
             if done:
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
