@@ -171,7 +171,8 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     # three targets, still leaves its best checkpoint, says so and exits 1 (a user must not ship it)
     out = tmp_path / "e.msgpack"
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "train", "cartpole", "--max-steps", "2500",
-                        "--set", "actor_lr=0.0005", "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--set", "actor_lr=0.0005", "--upright-target", "0.3", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 1, r.stderr
     assert "did not meet its targets" in r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -183,7 +184,8 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
     assert res["edge_trials"] == 200 and 0 <= res["upright_mean_abs_action"] <= 1.0
     # --set changes the expert's TD3 settings and the checkpoint says so
     assert meta["trained_with"]["td3"]["actor_lr"] == 0.0005 and meta["trained_with"]["td3"]["batch_size"] == 128
-    assert meta["trained_with"]["command"] == "reil expert train cartpole --seed 0 --set actor_lr=0.0005"
+    assert meta["trained_with"]["upright_target"] == 0.3
+    assert meta["trained_with"]["command"] == "reil expert train cartpole --seed 0 --set actor_lr=0.0005 --upright-target 0.3"
 
 
 def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tmp_path):
@@ -225,3 +227,22 @@ def test_upright_effort_is_the_mean_push_near_upright():
     assert upright_effort(lambda p, s: jnp.sign(s[..., 2:3]), None) == 1.0
     half = upright_effort(lambda p, s: s[..., 2:3] / (0.05 * 12 * math.pi / 180), None)  # |U(-1, 1)|: 0.5
     assert abs(half - 0.5) < 0.03
+
+
+def test_expert_trainer_stops_only_once_the_upright_target_is_met_too(tmp_path, monkeypatch):
+    # the gate itself, on a report that meets the other three targets from the first check on:
+    # with the upright effort above the target the run goes on to --max-steps and fails; at or
+    # under it the first check ends the run (the checks' own figures are tested above)
+    import reil.supervisors.train_expert as te
+
+    report = {"balanced_3000_steps": 100, "edge_recovered": 160, "parked_handed_back_within_50": 90,
+              "upright_mean_abs_action": 0.5}
+    monkeypatch.setattr(te, "expert_report", lambda act_fn, params: dict(report))
+    quiet = dict(max_steps=300, eval_every=100, log=lambda *_: None)
+    missed = te.train_cartpole_expert(tmp_path / "a.msgpack", upright_target=0.3, **quiet)
+    assert missed["met_targets"] is False and missed["env_steps"] < 300
+    met = te.train_cartpole_expert(tmp_path / "b.msgpack", upright_target=0.5, **quiet)
+    assert met["met_targets"] is True and met["env_steps"] < 200
+    assert te.train_cartpole_expert(tmp_path / "c.msgpack", **quiet)["met_targets"] is True  # no fourth target
+    with pytest.raises(ValueError, match="upright target"):
+        te.train_cartpole_expert(tmp_path / "d.msgpack", upright_target=1.5, **quiet)

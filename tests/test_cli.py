@@ -122,6 +122,8 @@ def test_bad_expert_check_input_is_one_line_error(args, needle):
     (("--set", "gamma=1.5"), "gamma"),
     (("--set", "actor_lr"), "key=value"),
     (("--max-steps", "0"), "--max-steps"),
+    (("--upright-target", "0"), "upright target"),
+    (("--upright-target", "nan"), "upright target"),
 ])
 def test_bad_expert_train_input_is_one_line_error(tmp_path, args, needle):
     out = tmp_path / "e.msgpack"

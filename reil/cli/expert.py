@@ -23,6 +23,9 @@ def add_parser(sub) -> None:
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a field of the expert's TD3 settings (EXPERT_TD3), e.g. --set actor_lr=1e-4; "
                         "recorded in the checkpoint's metadata")
+    t.add_argument("--upright-target", type=float, default=None, metavar="MAX",
+                   help="a fourth target: mean |action| near upright (`reil expert check`'s upright_mean_abs_action) "
+                        "at most MAX, for smooth labels; default: none (SPEC 3)")
     t.set_defaults(handler=_train)
     q = esub.add_parser("lqr", help="write a saturated LQR controller as an expert checkpoint (not SPEC 3's TD3 "
                                     "expert: a model-based supervisor for diagnostics, or to start without training one)")
@@ -52,7 +55,8 @@ def _train(args) -> int:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     out = args.out or expert_path()
     with user_errors():
-        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps, overrides=parse_overrides(args.set))
+        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps, overrides=parse_overrides(args.set),
+                                  upright_target=args.upright_target)
     print(json.dumps({"checkpoint": str(out), **r}))
     if not r.get("met_targets"):
         # the best checkpoint so far is still written, but it is not an expert the protocol can use

@@ -157,10 +157,16 @@ def expert_report(act_fn, params, trials: int = 100, noise_std: float = 0.0, noi
 
 def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_000, target: int = 99,
                           eval_every: int = 2_000, recover_target: int = 150, parked_target: int = PARKED_TARGET,
-                          overrides: dict | None = None, log=print) -> dict:
+                          overrides: dict | None = None, upright_target: float | None = None, log=print) -> dict:
     """Train until the expert meets the three targets or `max_steps` run out; the best checkpoint
     so far is at `out` either way. `overrides` change fields of `EXPERT_TD3` (or any other
-    `ReILConfig` field); the checkpoint records the settings it was trained with."""
+    `ReILConfig` field); the checkpoint records the settings it was trained with.
+    `upright_target`, if given, is a fourth target: a mean |action| near upright
+    (`upright_effort`) of at most this much, for an expert whose labels are smooth there (the
+    default, None, leaves it out, as SPEC 3 does; docs/results/cartpole, "The supervisor as a
+    teacher")."""
+    if upright_target is not None and not 0.0 < upright_target <= 1.0:
+        raise ValueError(f"the upright target is a mean |action| in (0, 1], got {upright_target}")
     from reil.interaction.train import make_learner
 
     env = gym.make("reil/ContinuousCartPole-v0")
@@ -186,7 +192,8 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
             parked = report[f"parked_handed_back_within_{PARKED_WITHIN}"]
             log(f"step {steps} episode {ep} last length {len(e)} balanced {ok}/100 recovered {rec}/{EDGE_TRIALS} "
                 f"parked handed back {parked}/{PARKED_TRIALS} upright effort {report['upright_mean_abs_action']}")
-            done = ok >= target and rec >= recover_target and parked >= parked_target
+            smooth = upright_target is None or report["upright_mean_abs_action"] <= upright_target
+            done = ok >= target and rec >= recover_target and parked >= parked_target and smooth
             score = ok + rec + parked
             # keep the best so far (what a run that never meets the targets leaves behind), and
             # always the one that meets them, which ends the run
@@ -195,8 +202,9 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
                 result = {"env_steps": steps, "episodes": ep, **report, "met_targets": done, "seed": seed}
                 save_policy(out, online.state.actor, actor_meta(learner.actor_net, trained_with={
                     "command": f"reil expert train cartpole --seed {seed}"
-                    + "".join(f" --set {k}={json.dumps(v)}" for k, v in (overrides or {}).items()),
-                    **result, "td3": td3}))
+                    + "".join(f" --set {k}={json.dumps(v)}" for k, v in (overrides or {}).items())
+                    + (f" --upright-target {upright_target}" if upright_target is not None else ""),
+                    **result, "upright_target": upright_target, "td3": td3}))
             if done:
                 break
     result["wall_time_s"] = round(time.perf_counter() - t0, 1)
