@@ -3,7 +3,8 @@
 The expert is the same MLP actor, trained by the same learner with the `reil-only-rl` switches
 (no BC term, nobody ever takes over, so `f_demo = 0` everywhere and the flags reduce to TD3's
 terminal flag) and standard TD3 settings rather than the paper's IIL ones. Training stops once
-the deterministic policy balances the full 3000 steps from reset in `target` of 100 trials.
+the deterministic policy meets the targets of `train_cartpole_expert`: it balances 3000 steps
+from reset, keeps up edge-of-D_good states and hands back carts parked at the edge.
 """
 from __future__ import annotations
 
@@ -162,9 +163,10 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
     so far is at `out` either way. `overrides` change fields of `EXPERT_TD3` (or any other
     `ReILConfig` field); the checkpoint records the settings it was trained with.
     `upright_target`, if given, is a fourth target: a mean |action| near upright
-    (`upright_effort`) of at most this much, for an expert whose labels are smooth there (the
-    default, None, leaves it out, as SPEC 3 does; docs/results/cartpole, "The supervisor as a
-    teacher")."""
+    (`upright_effort`) of at most this much, for an expert whose labels are smooth there. The
+    default, None, leaves it out, as SPEC 3 does; smoothness showed no effect on ReIL where
+    driving was equal, and our recipe did not meet 0.3 in 150,000 steps (docs/results/cartpole,
+    "Driving or smoothness?")."""
     if upright_target is not None and not 0.0 < upright_target <= 1.0:
         raise ValueError(f"the upright target is a mean |action| in (0, 1], got {upright_target}")
     from reil.interaction.train import make_learner
