@@ -1,15 +1,20 @@
-"""Run directories: determinism under a seed, exact resume, NaN guard, the one-line summary."""
+"""`reil train cartpole` run directories on the CartPole engine: the same run as `reil bench
+cartpole --seeds 1`, determinism under a seed, exact resume, the NaN guard, documented rows."""
 import json
 
 import jax
 import numpy as np
 import pytest
 
+from reil.bench import cartpole as bench
+from reil.data.atomic import atomic_write
 from reil.data.rundir import RunDir
-from reil.interaction import online as online_mod
-from reil.interaction.train import TrainingDiverged, new_run, train
+from reil.interaction.online import TrainingDiverged
+from reil.interaction.train import new_run
+from reil.protocols.cartpole import train_run
 
 FAST = {"updates_per_step": 4}
+CHUNK = 100  # several checkpoints in a short run
 
 
 def rows_without_time(rd):
@@ -17,101 +22,120 @@ def rows_without_time(rd):
 
 
 def final_actor(rd):
-    from reil.interaction.evaluate import load_online
-
-    return load_online(rd)[2].state.actor
+    return rd.load_checkpoint(_template(rd))[0][0].actor
 
 
-def test_same_seed_gives_identical_first_episodes(tmp_path):
-    a = new_run("cartpole", "reil", 3, tmp_path / "a", FAST, budget=300)
-    b = new_run("cartpole", "reil", 3, tmp_path / "b", FAST, budget=300)
-    train(a, progress=False)
-    train(b, progress=False)
-    assert rows_without_time(a) == rows_without_time(b)
+def _template(rd):
+    from reil.algorithms.config import ReILConfig
+    from reil.protocols.cartpole import init_runs, make_protocol
+
+    p, _ = make_protocol(ReILConfig.from_dict(rd.run["config"]), int(rd.run["budget"]))
+    t = init_runs(p, [0])
+    one = lambda tree: jax.tree.map(lambda x: x[0] if x.ndim else x, tree)  # noqa: E731
+    return one(t.learner), one(t.buffer)
+
+
+def with_success_len(rd, n):
+    """A reduced success length (recorded in run.json, as a resume reads it)."""
+    run = rd.run
+    run["success_len"] = n
+    atomic_write(rd.path / "run.json", json.dumps(run).encode())
+    return RunDir.open(rd.path)
+
+
+@pytest.mark.parametrize("algo,overrides", [("reil", {}), ("hg-dagger", {}),
+                                            ("reil-pretrained", {"pretrain_demo_steps": 150, "pretrain_updates": 40})],
+                         ids=["reil", "hg-dagger", "reil-pretrained"])
+def test_reil_train_is_the_one_seed_benchmark_to_the_end_of_a_run(tmp_path, algo, overrides):
+    """The paper's 50 updates per step, a success length of 80 so runs end by success: `reil train`
+    and `reil bench cartpole --seeds 1 --first-seed 3` give the same counts, episode by episode."""
+    budget, success_len, seed = 2500, 80, 3
+    rd = with_success_len(new_run("cartpole", algo, seed, tmp_path / "t", overrides, budget=budget), success_len)
+    s = train_run(rd, progress=False)
+    vec = bench.run_algo(algo, [seed], budget, overrides=overrides, success_len=success_len)["runs"][0]
+    assert s["finished"] and s["success"] and vec["success"], "setup changed: the run should end by success"
+    assert (s["supervised_steps"], s["env_steps"], s["episodes"]) == (
+        vec["supervised_steps"], vec["env_steps"], vec["episodes"])
+    rows = rd.read_metrics()
+    assert [r["length"] for r in rows] == vec["episode_lengths"]
+    assert [r["supervised_steps"] for r in rows] == vec["episode_supervised_steps"]
+    if overrides:  # the demonstrations come first and count in both totals
+        assert rows[0]["env_steps_total"] == 150 + rows[0]["length"]
+        assert rows[0]["supervised_steps_total"] == 150 + rows[0]["supervised_steps"]
+
+
+def test_same_seed_gives_identical_runs_and_another_seed_another(tmp_path):
+    a, b, c = (new_run("cartpole", "reil", s, tmp_path / n, FAST, budget=300) for s, n in ((3, "a"), (3, "b"), (4, "c")))
+    for rd in (a, b, c):
+        train_run(rd, progress=False, chunk=CHUNK)
+    assert rows_without_time(a) == rows_without_time(b) != rows_without_time(c)
     for x, y in zip(jax.tree.leaves(final_actor(a)), jax.tree.leaves(final_actor(b))):
         np.testing.assert_array_equal(x, y)
 
 
-def test_other_seed_gives_other_episodes(tmp_path):
-    a = new_run("cartpole", "reil", 3, tmp_path / "a", FAST, budget=200)
-    b = new_run("cartpole", "reil", 4, tmp_path / "b", FAST, budget=200)
-    train(a, progress=False)
-    train(b, progress=False)
-    assert rows_without_time(a) != rows_without_time(b)
-
-
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
-    full = new_run("cartpole", "reil", 5, tmp_path / "full", FAST, budget=400)
-    s_full = train(full, progress=False)
-    part = new_run("cartpole", "reil", 5, tmp_path / "part", FAST, budget=400)
-    s1 = train(part, progress=False, stop_after_episodes=4)
-    assert not s1["finished"] and s1["episodes"] == 4
-    # a crash after the metrics row but before the next checkpoint leaves an extra row behind
+    full = new_run("cartpole", "reil", 5, tmp_path / "full", FAST, budget=450)
+    s_full = train_run(full, progress=False, chunk=CHUNK)
+    part = new_run("cartpole", "reil", 5, tmp_path / "part", FAST, budget=450)
+    s1 = train_run(part, progress=False, chunk=CHUNK, stop_after_chunks=2)
+    assert not s1["finished"] and 0 < s1["episodes"] < s_full["episodes"]
+    assert not (part.path / "summary.json").exists()
+    # a crash after a metrics row but before the next checkpoint leaves an extra row behind
     with open(part.path / "metrics.jsonl", "a") as f:
         f.write(json.dumps({"episode": 99}) + "\n")
-    s2 = train(RunDir.open(part.path), progress=False)
+    s2 = train_run(RunDir.open(part.path), progress=False, chunk=CHUNK)
     assert rows_without_time(part) == rows_without_time(full)
-    assert {k: s2[k] for k in ("env_steps", "supervised_steps", "episodes", "success")} == \
-           {k: s_full[k] for k in ("env_steps", "supervised_steps", "episodes", "success")}
+    assert {k: s2[k] for k in ("env_steps", "supervised_steps", "episodes", "success", "finished")} == \
+           {k: s_full[k] for k in ("env_steps", "supervised_steps", "episodes", "success", "finished")}
     for x, y in zip(jax.tree.leaves(final_actor(part)), jax.tree.leaves(final_actor(full))):
         np.testing.assert_array_equal(x, y)
 
 
-def test_nan_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+def test_nan_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path):
     rd = new_run("cartpole", "reil", 0, tmp_path / "nan", FAST, budget=2000)
-    train(rd, progress=False, stop_after_episodes=2)
-    good = rd.checkpoint_path.read_bytes()
-    original = online_mod.OnlineLearner.observe
-    poison_at = rd.read_metrics()[-1]["env_steps_total"] + 1  # inside the first resumed episode
-
-    def poisoned(self, step, n_updates=None):
-        if self.env_steps == poison_at:
-            self.state = self.state._replace(critic=jax.tree.map(lambda x: x * np.nan, self.state.critic))
-        return original(self, step, n_updates)
-
-    monkeypatch.setattr(online_mod.OnlineLearner, "observe", poisoned)
+    train_run(rd, progress=False, chunk=CHUNK, stop_after_chunks=2)
+    (state, buffer), counters = rd.load_checkpoint(_template(rd))
+    poisoned = state._replace(critic=jax.tree.map(lambda x: x * np.nan, state.critic))
+    rd.save_checkpoint((poisoned, buffer), counters)
+    good, rows = rd.checkpoint_path.read_bytes(), rd.read_metrics()
     with pytest.raises(TrainingDiverged, match="NaN"):
-        train(RunDir.open(rd.path), progress=False)
+        train_run(RunDir.open(rd.path), progress=False, chunk=CHUNK)
     assert rd.checkpoint_path.read_bytes() == good
-    assert len(rd.read_metrics()) == 2
+    assert rd.read_metrics() == rows
 
 
 def test_metrics_rows_have_the_documented_fields(tmp_path):
     rd = new_run("cartpole", "reil", 1, tmp_path / "m", FAST, budget=150)
-    s = train(rd, progress=False)
+    s = train_run(rd, progress=False, chunk=CHUNK)
     rows = rd.read_metrics()
     assert rows and s["finished"] and s["env_steps"] == 150
     for k in ("episode", "length", "supervised_steps", "agent_segments", "env_steps_total",
-              "supervised_steps_total", "wall_time_s"):
+              "supervised_steps_total", "wall_time_s", "terminated", "cut_by_budget", "losses/critic"):
         assert k in rows[-1]
     assert rows[-1]["env_steps_total"] == sum(r["length"] for r in rows)
     assert rows[-1]["supervised_steps_total"] == sum(r["supervised_steps"] for r in rows)
+    assert [r["episode"] for r in rows] == list(range(len(rows)))
     for r in rows:
         assert sum(r["agent_segments"]) + r["supervised_steps"] == r["length"]
+    assert all(r["terminated"] for r in rows[:-1]) and rows[-1]["cut_by_budget"] != rows[-1]["terminated"]
     assert json.loads((rd.path / "summary.json").read_text())["env_steps"] == 150
     assert list((rd.path / "tb").glob("events.out.tfevents.*"))
 
 
-def test_pretrained_variant_demonstrates_first_and_counts_those_steps(tmp_path):
-    rd = new_run("cartpole", "reil-pretrained", 2, tmp_path / "pre",
-                 {"updates_per_step": 2, "pretrain_demo_steps": 120, "pretrain_updates": 50}, budget=300)
-    s = train(rd, progress=False)
-    rows = rd.read_metrics()
-    # the demonstration steps come before the first IIL episode and count in both totals
-    assert rows[0]["env_steps_total"] == 120 + rows[0]["length"]
-    assert rows[0]["supervised_steps_total"] == 120 + rows[0]["supervised_steps"]
-    assert s["env_steps"] == 300
-    from reil.interaction.evaluate import load_online
-
-    buf = load_online(rd)[2].buffer
-    assert int(buf.demo_size) >= 120  # every demonstration row is a supervisor row
+def test_a_checkpoint_the_engine_did_not_write_is_refused(tmp_path):
+    rd = new_run("cartpole", "reil", 0, tmp_path / "old", FAST, budget=300)
+    train_run(rd, progress=False, chunk=CHUNK, stop_after_chunks=1)
+    tree, counters = rd.load_checkpoint(_template(rd))
+    counters.pop("carry")
+    rd.save_checkpoint(tree, counters)
+    with pytest.raises(ValueError, match="not written by the CartPole engine"):
+        train_run(RunDir.open(rd.path), progress=False)
 
 
 def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
     # run.json records the rule and the expert (path and SHA-256); a resume uses that expert or
     # refuses, so an upgrade that ships another expert cannot change a run's supervisor half-way
     import shutil
-
     from pathlib import Path
 
     from reil.supervisors.cartpole import (FIRST_EXPERT, PAPER_D_GOOD, expert_path, expert_record, make_d_good,
@@ -129,16 +153,16 @@ def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
     assert rd.run["supervisor"]["expert"]["sha256"] == FIRST_EXPERT["sha256"]
     sup = run_supervisor(rd.run["supervisor"])
     assert sup.d_good == PAPER_D_GOOD and sup.policy.params is not None
-    train(rd, progress=False, stop_after_episodes=2)
+    train_run(rd, progress=False, chunk=CHUNK, stop_after_chunks=1)
     moved = tmp_path / "moved.msgpack"
     for suffix in (".msgpack", ".json"):
         other.with_suffix(suffix).rename(moved.with_suffix(suffix))
     with pytest.raises(ValueError, match="give its checkpoint with --expert PATH"):
-        train(RunDir.open(rd.path), progress=False)  # not at its path, and the shipped one is another
+        train_run(RunDir.open(rd.path), progress=False)  # not at its path, and the shipped one is another
     with pytest.raises(ValueError, match="is another"):
-        train(RunDir.open(rd.path), progress=False, expert=expert_path())
-    s = train(RunDir.open(rd.path), progress=False, expert=moved)
-    assert s["finished"] and s["episodes"] > 2
+        train_run(RunDir.open(rd.path), progress=False, expert=expert_path())
+    s = train_run(RunDir.open(rd.path), progress=False, expert=moved, chunk=CHUNK)
+    assert s["finished"] and s["env_steps"] == 400
     # a run from before runs recorded their supervisor had SPEC 3's rule and the first expert
     assert run_supervisor(None, moved).d_good == make_d_good()
     with pytest.raises(ValueError, match="SHA-256 45947e112d18"):
@@ -148,4 +172,3 @@ def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
     assert not (tmp_path / "bad").exists()
     with pytest.raises(ValueError, match="only CartPole runs"):
         new_run("nav-oa", "reil", 0, tmp_path / "nav", expert=moved)
-

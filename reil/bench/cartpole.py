@@ -1,10 +1,10 @@
 """CartPole table of the paper (SPEC 3): every algorithm x seed, seeds vectorised in one process.
 
 `reil bench cartpole [--seeds 20] [--algos reil,reil-only-rl,hg-dagger,iarl] [--out DIR]
-[--budget 50000] [--jobs N]` runs the online protocol of `reil train cartpole` for all seeds of an
-algorithm at once (`reil.bench.vector`: `vmap` over seeds, `lax.scan` over environment steps and
-over the U/S updates), in chunks of `--chunk` steps, until every run has succeeded or used its
-budget. With `--jobs N` up to N algorithms run side by side, each in a worker process pinned to
+[--budget 50000] [--jobs N]` runs the engine of `reil train cartpole` for all seeds of an
+algorithm at once (`reil.protocols.cartpole`: `vmap` over seeds, `lax.scan` over environment steps
+and over the U/S updates), in chunks of `--chunk` steps, until every run has succeeded or used its
+budget; `--seeds 1 --first-seed S` is `reil train cartpole --seed S`, run for run. With `--jobs N` up to N algorithms run side by side, each in a worker process pinned to
 its own core (`reil.bench.parallel`).
 It writes `results.json`, `table.md` and `supervised_vs_performance.png` to `--out`
 (`reil.bench.report`) and prints a compact summary.
@@ -34,16 +34,12 @@ def add_arguments(p) -> None:
     p.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per algorithm")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
-    p.add_argument("--out", default="docs/results/cartpole", help="output directory")
+    p.add_argument("--out", default="runs/bench/cartpole", help="output directory")
     p.add_argument("--budget", type=int, default=CARTPOLE.budget, help="environment steps before a run counts as failed")
     p.add_argument("--chunk", type=int, default=500, help="environment steps per compiled call (progress, early stop)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field for every algorithm")
-    p.add_argument("--per-seed-step", action="store_true",
-                   help="batch the learner's update counter per seed (slower; for measurement)")
     p.add_argument("--success-len", type=int, default=CARTPOLE.success_len,
                    help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
-    p.add_argument("--no-compact", action="store_true",
-                   help="keep finished runs in the batch to the end (default: shrink the batch as runs finish)")
     p.add_argument("--resume", action="store_true",
                    help="keep the algorithms already in --out/results.json that were run with the same seeds, "
                         "budget and config, and run only the others (the files are written after every algorithm)")
@@ -75,137 +71,51 @@ def add_arguments(p) -> None:
 
 def make_protocol(algo: str, budget: int, overrides: dict | None = None, shared_step: bool = True,
                   success_len: int = SUCCESS_LEN, d_good=None, expert=None, seed_group: int = SEED_GROUP):
+    """`reil.protocols.cartpole.make_protocol` of the paper's `algo` with `overrides`."""
     from reil.algorithms.config import make_config
-    from reil.algorithms.reil import Learner
-    from reil.bench.vector import ExpertSpec, Protocol
-    from reil.models.policy import load_policy
-    from reil.supervisors.cartpole import SPEC_D_GOOD, expert_path
+    from reil.protocols import cartpole as engine
 
-    config = make_config(algo, "cartpole", **(overrides or {}))
-    if config.pretrain_demo_steps or config.pretrain_updates:
-        raise ValueError(f"{algo}: BC pre-training is not part of the vectorised benchmark; use `reil train`")
-    if config.epochs_per_episode:
-        raise ValueError(f"{algo}: updates between episodes (epochs_per_episode) are not part of this benchmark")
-    if budget < 1:
-        raise ValueError(f"budget must be >= 1 environment step, got {budget}")
-    params, meta, _ = load_policy(expert if expert is not None else expert_path())
-    learner = Learner(config, obs_dim=4, act_dim=1, low=(-1.0,), high=(1.0,))
-    if success_len < 1:
-        raise ValueError(f"success_len must be >= 1, got {success_len}")
-    if seed_group < 0:
-        raise ValueError(f"seed_group must be >= 0, got {seed_group}")
-    return Protocol(learner, ExpertSpec.from_meta(meta), budget, success_len=success_len,
-                    d_good=SPEC_D_GOOD if d_good is None else d_good, shared_step=shared_step,
-                    seed_group=seed_group), params
+    return engine.make_protocol(make_config(algo, "cartpole", **(overrides or {})), budget, success_len=success_len,
+                                d_good=d_good, expert=expert, shared_step=shared_step, seed_group=seed_group)
 
 
 def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict | None = None,
              shared_step: bool = True, success_len: int = SUCCESS_LEN, compact: bool = True, progress=None,
              keep_state: bool = False, d_good=None, expert=None, seed_group: int = SEED_GROUP) -> dict:
-    """All `seeds` of `algo` side by side. Returns runs (one dict per seed), per-episode data,
-    timings and, with `keep_state`, the final `RunState` and the per-step `StepLog`."""
-    from reil.bench.vector import (StepLog, default_reset_count, episodes_from_logs, init_runs, noise_tables, own_steps,
-                                   reset_table, run_chunk)
+    """All `seeds` of `algo` side by side on the CartPole engine. Returns runs (one dict per
+    seed), per-episode data, timings and, with `keep_state`, the final `RunState` and `StepLog`."""
     from reil.metrics.episode import cartpole_success
+    from reil.protocols.cartpole import episodes_from_logs, own_steps, run_seeds
 
     seeds = [int(s) for s in seeds]
     p, expert_params = make_protocol(algo, budget, overrides, shared_step, success_len, d_good, expert, seed_group)
-    chunk = max(1, min(chunk, budget))
-    n_chunks = -(-budget // chunk)
-    t0 = time.perf_counter()
-    noise = noise_tables(p, seeds, n_chunks * chunk)
-    resets = jax.numpy.asarray(reset_table(seeds, default_reset_count(budget)))
-    base_keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
-    expert_params = jax.tree.map(jax.numpy.asarray, expert_params)
-    run = init_runs(p, seeds)
-    t_setup = time.perf_counter() - t0
-
-    # `idx`: the original seed positions in the current batch. Between chunks, once at most half
-    # the batch is still running, the batch shrinks to the next power of two that holds the live
-    # runs (finished runs leave with their frozen state): per-seed cost is compute-bound, so a
-    # straggler no longer pays for the finished ones. One compile per batch size.
-    idx = np.arange(len(seeds))
-    compiled, t_compile = {}, 0.0
-    left: dict = {}  # seed position -> final RunState (NumPy) of runs taken out of the batch
-
-    def args(i):
-        g0 = i * chunk
-        return (jax.numpy.arange(g0, g0 + chunk, dtype=jax.numpy.int32),
-                jax.numpy.asarray(noise[g0:g0 + chunk][:, idx]), resets[idx], base_keys[idx], expert_params)
-
-    chunk_logs, finish_time = [], np.full(len(seeds), np.nan)
-    t0 = time.perf_counter()
-    for i in range(n_chunks):
-        if len(idx) not in compiled:
-            tc = time.perf_counter()
-            compiled[len(idx)] = run_chunk.lower(p, run, *args(i)).compile()
-            t_compile += time.perf_counter() - tc
-        run, log = compiled[len(idx)](run, *args(i))
-        chunk_logs.append((idx, jax.tree.map(np.asarray, log)))
-        done = np.asarray(run.env.done)
-        now = time.perf_counter() - t0 - t_compile
-        finish_time[idx[np.isnan(finish_time[idx]) & done]] = now
-        if progress is not None:
-            progress(algo, min((i + 1) * chunk, budget), int(np.sum(~np.isnan(finish_time))), len(seeds))
-        if done.all():
-            break
-        target = 1 << int(np.ceil(np.log2((~done).sum())))
-        if compact and target < len(idx):
-            keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)[:target - int((~done).sum())]])
-            for j in np.setdiff1d(np.arange(len(idx)), keep):
-                left[int(idx[j])] = _row(run, j)
-            run = _take(run, keep)
-            idx = idx[keep]
-    for j, k in enumerate(idx):
-        left[int(k)] = _row(run, j)
-    run = jax.tree.map(lambda *xs: np.stack(xs), *[left[k] for k in range(len(seeds))])
-    t_run = time.perf_counter() - t0 - t_compile
-    env = jax.tree.map(np.asarray, run.env)
-    if env.reset_overflow.any():
-        raise RuntimeError(f"{algo}: more episodes than precomputed reset states; raise default_reset_count")
+    res = run_seeds(p, expert_params, seeds, chunk=chunk, compact=compact, progress=progress, label=algo)
+    env = res["env"]
     if not env.finite.all():
         bad = [s for s, f in zip(seeds, env.finite) if not f]
         raise RuntimeError(f"{algo}: a loss became NaN/inf in seed(s) {bad}")
-    n_steps = sum(lg.active.shape[0] for _, lg in chunk_logs)
-    log = StepLog(np.zeros((n_steps, len(seeds)), bool), np.zeros((n_steps, len(seeds)), np.int8),
-                  np.zeros((n_steps, len(seeds)), bool))
-    row = 0
-    for ix, lg in chunk_logs:
-        for full, part in zip(log, lg):
-            full[row:row + part.shape[0], ix] = part
-        row += lg.active.shape[0]
-    eps = episodes_from_logs(log)
+    eps = episodes_from_logs(res["log"])
+    pre = p.config.pretrain_demo_steps  # demonstration steps count as environment and supervised steps
     runs = []
     for i, s in enumerate(seeds):
         e = eps[i]
         # the per-step record and the carry are two views of the same run: they must agree
-        assert sum(e["lengths"]) == int(env.env_steps[i]) and sum(e["supervised"]) == int(env.supervised_steps[i])
+        assert pre + sum(e["lengths"]) == int(env.env_steps[i]) and pre + sum(e["supervised"]) == int(env.supervised_steps[i])
         assert len(e["lengths"]) == int(env.episode[i])
         assert any(cartpole_success(f, p.success_len) for f in e["f_demo"]) == bool(env.success[i])
         runs.append({"algo": algo, "seed": s, "success": bool(env.success[i]),
                      "supervised_steps": int(env.supervised_steps[i]), "env_steps": int(env.env_steps[i]),
-                     "episodes": int(env.episode[i]), "wall_time_s": round(float(finish_time[i]), 3),
+                     "episodes": int(env.episode[i]), "wall_time_s": round(float(res["finish_time"][i]), 3),
                      "episode_lengths": e["lengths"], "episode_supervised_steps": e["supervised"]})
-    out = {"algo": algo, "runs": runs, "setup_s": round(t_setup, 3), "compile_s": round(t_compile, 3),
-           "run_s": round(t_run, 3), "steps_run": int(min(len(chunk_logs) * chunk, budget)), "seeds": len(seeds),
-           "batch_sizes": sorted(compiled, reverse=True),
-           "config": p.config.to_dict(), "shared_step": shared_step}
+    out = {"algo": algo, "runs": runs, "setup_s": round(res["setup_s"], 3), "compile_s": round(res["compile_s"], 3),
+           "run_s": round(res["run_s"], 3), "steps_run": res["steps_run"], "seeds": len(seeds),
+           "batch_sizes": res["batch_sizes"], "config": p.config.to_dict(), "shared_step": shared_step}
     if keep_state:
-        if shared_step:
+        run = res["state"]
+        if shared_step and not pre:
             run = run._replace(learner=run.learner._replace(step=jax.numpy.asarray(own_steps(p, env.env_steps))))
-        out["state"], out["log"] = run, log
+        out["state"], out["log"] = run, res["log"]
     return out
-
-
-def _row(run, j):
-    """One run's state as NumPy (a shared scalar `learner.step` is copied as it is)."""
-    return jax.tree.map(lambda x: np.asarray(x)[j] if np.ndim(x) > 0 else np.asarray(x), run)
-
-
-def _take(run, keep):
-    """Rows `keep` of every per-seed array (a shared scalar `learner.step` stays as it is)."""
-    sel = jax.numpy.asarray(keep)
-    return jax.tree.map(lambda x: x[sel] if x.ndim > 0 else x, run)
 
 
 def _machine() -> dict:
@@ -243,7 +153,7 @@ def run(args) -> dict:
 
     previous = report.read_results(out) if args.resume else None
     settings = {"seeds": seeds, "budget": args.budget, "success_len": args.success_len,
-                "shared_step": not args.per_seed_step, "supervisor": supervisor, "expert": expert,
+                "shared_step": True, "supervisor": supervisor, "expert": expert,
                 "seed_group": args.seed_group}  # seed groups round differently: --resume compares them too
     reused = _reusable(previous, algos, settings, overrides)
     kept = [r for r in (previous or {}).get("runs", []) if r["algo"] not in algos]  # finished work stays
@@ -251,7 +161,7 @@ def run(args) -> dict:
     todo = [a for a in algos if a not in reused]
     # run_algo's arguments: the settings a resume compares, plus how to run them
     work = {**{k: settings[k] for k in ("seeds", "budget", "success_len", "shared_step", "seed_group")},
-            "chunk": args.chunk, "overrides": overrides, "compact": not args.no_compact, "d_good": d_good,
+            "chunk": args.chunk, "overrides": overrides, "d_good": d_good,
             "expert": args.expert}
     t0 = time.perf_counter()
     done, failed, files = dict(reused), {}, []
@@ -286,11 +196,6 @@ def run(args) -> dict:
             "files": files}
 
 
-# Single-core seconds of each algorithm's 20 seeds in the committed table (docs/results/cartpole):
-# with --jobs the longest start first, so that the last to finish is not a long one started late.
-RELATIVE_COST = {"reil-only-rl": 5916, "iarl": 3983, "reil": 2397, "hg-dagger": 723}
-
-
 def _run_algos(todo: list[str], work: dict, jobs: int, progress):
     """Yield `(algo, result or exception)` for every algorithm of `todo` as it finishes: one after
     the other in this process (`jobs == 1`), or up to `jobs` at once in pinned worker processes."""
@@ -303,8 +208,8 @@ def _run_algos(todo: list[str], work: dict, jobs: int, progress):
         return
     from reil.bench.parallel import run_pinned
 
-    order = sorted(todo, key=lambda a: -RELATIVE_COST.get(a, 0))
-    for (a, _), res in run_pinned(_worker, [(a, work) for a in order], jobs, progress):
+    # in --algos order: list the slowest first, so that the last to finish is not a long one started late
+    for (a, _), res in run_pinned(_worker, [(a, work) for a in todo], jobs, progress):
         yield a, res
 
 
@@ -347,9 +252,9 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
             "this_invocation_wall_time_s": round(wall, 3), "complete": complete, "budget": args.budget,
             "seeds": results[0]["seeds"], "algos": [r["algo"] for r in results],
             "reused": [r["algo"] for r in results if r.get("reused")], "kept_from_previous": kept_algos,
-            "overrides": overrides, "chunk": args.chunk, "shared_step": not args.per_seed_step,
+            "overrides": overrides, "chunk": args.chunk, "shared_step": True,
             "success_len": args.success_len, "supervisor": results[0]["supervisor"], "expert": results[0]["expert"],
-            "compact": not args.no_compact, "jobs": args.jobs, "seed_group": args.seed_group,
+            "jobs": args.jobs, "seed_group": args.seed_group,
             # with --jobs > 1 the algorithms overlap: their own times add up to more than the wall time
             "core_time_s": round(sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in per_algo), 3),
             "per_algo": per_algo}

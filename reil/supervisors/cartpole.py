@@ -118,15 +118,21 @@ def supervisor_record(rule: dict | None = None, expert: str | Path | None = None
 def run_supervisor(record: dict | None, expert: str | Path | None = None) -> "DGoodSupervisor":
     """The supervisor of a `reil train` run from what its run.json records (`{**rule, "expert":
     expert_record}`; None: a run from before runs recorded it, SPEC 3's rule and the first
-    expert). `expert` says where the recorded expert's checkpoint lies now (default: its
-    recorded path, or the shipped one); its SHA-256 must be the recorded one, so a run never
-    changes supervisor half-way, e.g. after an upgrade ships another expert."""
+    expert), its expert found by `resolve_expert`."""
+    record = record or {**SPEC_RULE, "expert": FIRST_EXPERT}
+    return DGoodSupervisor(ExpertPolicy(resolve_expert(record, expert)), make_d_good(record["d_good"], record["handback"]))
+
+
+def resolve_expert(record: dict | None, expert: str | Path | None = None) -> Path:
+    """Where the expert a run recorded lies now: `expert` if given, else its recorded path or the
+    shipped one; its SHA-256 must be the recorded one, so a run never changes supervisor half-way,
+    e.g. after an upgrade ships another expert."""
     record = record or {**SPEC_RULE, "expert": FIRST_EXPERT}
     want = record["expert"]
     candidates = [Path(expert)] if expert is not None else [Path(want["path"]), expert_path()]
     for path in candidates:
         if path.is_file() and expert_record(path)["sha256"] == want["sha256"]:
-            return DGoodSupervisor(ExpertPolicy(path), make_d_good(record["d_good"], record["handback"]))
+            return path
     where = f"{expert} is another" if expert is not None else "the shipped expert is now another one"
     raise ValueError(f"this run's supervisor used the expert with SHA-256 {want['sha256'][:12]}... "
                      f"({want['path']}), and {where}; give its checkpoint with --expert PATH to continue")

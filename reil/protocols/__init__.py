@@ -1,0 +1,1 @@
+"""Protocols: how a task is run end to end (CartPole: one JAX engine; navigation: NavRun)."""
