@@ -32,7 +32,8 @@ def memory(n=40):
     return buf
 
 
-def assert_same_learner(got, want, rtol=1e-6, atol=1e-7):
+def assert_same_learner(got, want, rtol=1e-5, atol=1e-6):
+    # two programs (train's scan, the hand-made sequence) round differently on different CPUs
     for name in ("actor", "critic", "actor_target", "critic_target"):
         jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=name),
                      getattr(got, name), getattr(want, name))

@@ -1,7 +1,10 @@
-"""The vectorised CartPole benchmark reproduces `reil train` step for step (SPEC 3 protocol).
+"""The CartPole engine (`reil.protocols.cartpole`: `reil train cartpole` and `reil bench
+cartpole`) agrees with the Python interaction loop step for step (SPEC 3 protocol).
 
-The single run is the real thing (`new_run` + `train`, its metrics rows and checkpoint); the
-vectorised side is `reil.bench.cartpole.run_algo`, seeds batched with `vmap`.
+The loop side is the real thing for Python supervisors (`new_run` + `reil.interaction.train.train`,
+its metrics rows and checkpoint); the engine side is `reil.bench.cartpole.run_algo`, seeds
+batched with `vmap`. Who acts and when episodes end agree exactly; states and parameters agree
+within stated float32 tolerances (XLA's and NumPy's float32 differ by ulps).
 """
 import argparse
 import json
@@ -18,16 +21,16 @@ from reil.interaction.train import make_learner, new_run, train
 from reil.supervisors.cartpole import DGoodSupervisor, expert_path, expert_record, in_d_good, make_d_good
 
 
-def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None, d_good=None):
-    """`reil train cartpole` for one seed: metrics rows and the checkpointed (state, memory)."""
+def single_run(tmp_path, seed, budget, overrides, stop_after_episodes=None, d_good=None, algo="reil"):
+    """The Python loop for one seed: metrics rows and the checkpointed (state, memory)."""
     import gymnasium as gym
 
     from reil.algorithms.config import make_config
 
-    rd = new_run("cartpole", "reil", seed, tmp_path / f"s{seed}-{stop_after_episodes}", overrides, budget)
+    rd = new_run("cartpole", algo, seed, tmp_path / f"s{seed}-{stop_after_episodes}", overrides, budget)
     supervisor = DGoodSupervisor(d_good=d_good) if d_good is not None else None
     train(rd, progress=False, stop_after_episodes=stop_after_episodes, supervisor=supervisor)
-    learner = make_learner(make_config("reil", "cartpole", **overrides), gym.make("reil/ContinuousCartPole-v0"))
+    learner = make_learner(make_config(algo, "cartpole", **overrides), gym.make("reil/ContinuousCartPole-v0"))
     fresh = OnlineLearner(learner, seed)
     (state, buffer), counters = rd.load_checkpoint((fresh.state, fresh.buffer))
     return rd.read_metrics(), state, buffer, counters
@@ -238,14 +241,14 @@ def test_a_crash_keeps_the_finished_algorithms_and_resume_runs_only_the_rest(tmp
     bench.run(_bench_args(out, "--algos", "iarl", "--resume", "--handback", "0.5", "--seed-group", "2"))
     assert ran == ["iarl"] and "runs iarl again: seed_group differ" in capsys.readouterr().err
     res4 = json.loads((out / report.RESULTS_FILE).read_text())
-    # a results file from before the settings existed was made with SPEC 3's rule and the whole
-    # batch at once: resume keeps it
+    # a results file from before the settings existed (the committed diagnostics of earlier days)
+    # was made with SPEC 3's rule and the whole batch at once: resume keeps it for --seed-group 0
     for k in (res4["meta"], *res4["meta"]["per_algo"].values()):
         k.pop("supervisor")
         k.pop("seed_group", None)
     (out / report.RESULTS_FILE).write_text(json.dumps(res4))
     ran.clear()
-    bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2"))
+    bench.run(_bench_args(out, "--algos", "reil", "--resume", "--set", "beta=0.2", "--seed-group", "0"))
     assert ran == [] and "--resume keeps reil" in capsys.readouterr().err
 
 
@@ -324,7 +327,7 @@ def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path
     save_policy(other, jax.tree.map(lambda w: 0.5 * w, params), dict(meta))
     bench.run(_bench_args(tmp_path / "a", "--algos", "hg-dagger"))
     bench.run(_bench_args(tmp_path / "b", "--algos", "hg-dagger", "--expert", str(other)))
-    scripts = Path(__file__).resolve().parents[1] / "scripts"
+    scripts = Path(__file__).resolve().parents[1] / "experiments"
     script = lambda name, *a: subprocess.run([sys.executable, str(scripts / name), *map(str, a)],  # noqa: E731
                                              capture_output=True, text=True, timeout=120)
     r = script("merge_cartpole_results.py", tmp_path / "m", tmp_path / "a", tmp_path / "b")
@@ -407,7 +410,7 @@ def test_seed_groups_change_the_schedule_not_the_runs():
     group's runs are all over (it skips its updates) while the other group's go on: the groups
     get the right slices of state, noise, resets and keys, and the counter comes back right.
     (At 20 seeds XLA rounds some kernels differently: see `Protocol.seed_group`.)"""
-    from reil.bench.vector import group_size
+    from reil.protocols.cartpole import group_size
 
     assert [group_size(n, 2) for n in (1, 2, 3, 4, 20)] == [1, 2, 3, 2, 2]
     assert [group_size(n, 4) for n in (4, 5, 6, 8, 20)] == [4, 5, 3, 4, 4]
@@ -423,7 +426,25 @@ def test_seed_groups_change_the_schedule_not_the_runs():
     assert max(ends[:2]) <= 80 and min(ends[2:]) == 120, f"setup changed: {ends}"
     for a, b in zip(jax.tree.leaves(grouped["state"]), jax.tree.leaves(whole["state"])):
         np.testing.assert_array_equal(a, b)
-    for a, b in zip(grouped["log"], whole["log"]):
+    for a, b in zip(jax.tree.leaves(grouped["log"]), jax.tree.leaves(whole["log"])):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="seed_group must be >= 0"):
         bench.run_algo("reil", [0, 1], 10, seed_group=-1)
+
+
+def test_pretrained_demonstrations_and_bc_agree_with_the_loop(tmp_path):
+    """The `-pretrained` start: whole-task demonstrations (their own resets and noise), BC on
+    them, then the online phase counted from the demonstration steps on."""
+    overrides = {"updates_per_step": 2, "pretrain_demo_steps": 120, "pretrain_updates": 30}
+    budget, seed = 260, 4
+    vec = bench.run_algo("reil-pretrained", [seed], budget, overrides=overrides, keep_state=True)
+    run = vec["runs"][0]
+    rows, state, buffer, counters = single_run(tmp_path, seed, budget, overrides, algo="reil-pretrained")
+    assert run["episode_lengths"] == [r["length"] for r in rows]
+    assert run["episode_supervised_steps"] == [r["supervised_steps"] for r in rows]
+    assert (run["env_steps"], run["supervised_steps"]) == (counters["env_steps"], counters["supervised_steps"])
+    assert_same_rows(seed_slice(vec["state"].buffer, 0), buffer, budget)
+    got = seed_slice(vec["state"].learner, 0)
+    for name in ("actor", "critic"):
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4, err_msg=name),
+                     getattr(got, name), getattr(state, name))

@@ -32,7 +32,8 @@ def test_physics_matches_independent_equations_of_motion(state, a):
 def test_physics_is_the_same_function_on_numpy_and_jax():
     s = np.array([[0.1, 0.2, -0.05, 0.3], [0.0, -1.0, 0.2, -0.5]], np.float32)
     a = np.array([[0.5], [-0.3]], np.float32)
-    np.testing.assert_allclose(np.asarray(cartpole_step(jnp.asarray(s), jnp.asarray(a))), cartpole_step(s, a), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(cartpole_step(jnp.asarray(s), jnp.asarray(a))), cartpole_step(s, a),
+                               rtol=1e-5, atol=1e-7)  # NumPy's and XLA's float32 sin/cos differ by ulps, CPU by CPU
 
 
 def test_action_is_clipped_to_unit_interval():

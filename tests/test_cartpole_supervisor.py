@@ -14,7 +14,7 @@ from reil.interaction.loop import run_episode
 from reil.models.policy import actor_from_meta, actor_meta, load_policy
 from reil.supervisors.cartpole import (PAPER_D_GOOD, DGoodSupervisor, ExpertPolicy, expert_path, in_d_good,
                                      make_d_good, supervisor_drives)
-from reil.supervisors.train_expert import _noise, balance_successes
+from reil.experts.train_expert import _noise, balance_successes
 
 
 class Misguided:
@@ -120,7 +120,8 @@ def test_expert_check_reports_balance_and_edge_recoveries():
     # 50 steps in 91 of 100 states (the trainer requires 50; the first shipped expert managed 42)
     assert out["parked_trials"] == 100 and out["parked_handed_back_within_50"] == 91
     # near upright it pushes with 0.57 on average, a bang-bang habit (the LQR: 0.16)
-    assert out["upright_scale"] == 0.05 and out["upright_mean_abs_action"] == 0.572
+    # (rounded to 3 decimals by the report, here against a figure measured on another CPU)
+    assert out["upright_scale"] == 0.05 and out["upright_mean_abs_action"] == pytest.approx(0.572, abs=1e-3)
     # under the protocol's 0.2 noise on the supervisor's actions it still recovers them
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "check", "cartpole", "--trials", "4", "--noise", "0.2"],
                        capture_output=True, text=True, timeout=300)
@@ -130,8 +131,8 @@ def test_expert_check_reports_balance_and_edge_recoveries():
 
 
 def test_parked_handbacks_counts_states_brought_back_inside_d_good():
-    from reil.supervisors.recoverability import lqr_policy
-    from reil.supervisors.train_expert import parked_handbacks
+    from reil.experts.recoverability import lqr_policy
+    from reil.experts.train_expert import parked_handbacks
 
     # doing nothing leaves the cart drifting outwards: never back inside
     assert parked_handbacks(lambda params, s: jnp.zeros(s.shape[:-1] + (1,)), None) == 0
@@ -189,7 +190,7 @@ def test_expert_trainer_that_misses_its_targets_keeps_its_best_checkpoint_and_fa
 
 
 def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tmp_path):
-    from reil.supervisors.recoverability import lqr_policy
+    from reil.experts.recoverability import lqr_policy
 
     out = tmp_path / "lqr.msgpack"
     r = subprocess.run([sys.executable, "-m", "reil", "expert", "lqr", "cartpole", "--out", str(out)],
@@ -204,7 +205,8 @@ def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tm
     # on large states and linear near upright
     s = np.random.default_rng(0).normal(0.0, [1.0, 1.0, 0.3, 2.0], (256, 4)).astype(np.float32)
     a = np.asarray(act(params, s))
-    np.testing.assert_allclose(a, np.asarray(lqr_policy(jnp.asarray(s))), atol=1e-6)
+    # two programs for -K s, whose terms reach about 5: a few float32 steps there are 1e-6 or more
+    np.testing.assert_allclose(a, np.asarray(lqr_policy(jnp.asarray(s))), rtol=1e-5, atol=1e-5)
     assert (np.abs(a) == 1.0).any() and (np.abs(a) < 1.0).any()
     # as the supervisor's policy it takes over outside D_good and acts with the LQR's action
     sup = DGoodSupervisor(ExpertPolicy(out))
@@ -216,11 +218,11 @@ def test_lqr_expert_checkpoint_is_the_saturated_lqr_and_works_as_a_supervisor(tm
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     checked = json.loads(r.stdout)
-    assert checked["parked_handed_back_within_50"] == 100 and checked["upright_mean_abs_action"] == 0.164
+    assert checked["parked_handed_back_within_50"] == 100 and checked["upright_mean_abs_action"] == pytest.approx(0.164, abs=1e-3)
 
 
 def test_upright_effort_is_the_mean_push_near_upright():
-    from reil.supervisors.train_expert import upright_effort
+    from reil.experts.train_expert import upright_effort
 
     # doing nothing pushes 0, bang-bang pushes 1, a linear law in between and in proportion
     assert upright_effort(lambda p, s: jnp.zeros(s.shape[:-1] + (1,)), None) == 0.0
@@ -233,7 +235,7 @@ def test_expert_trainer_stops_only_once_the_upright_target_is_met_too(tmp_path, 
     # the gate itself, on a report that meets the other three targets from the first check on:
     # with the upright effort above the target the run goes on to --max-steps and fails; at or
     # under it the first check ends the run (the checks' own figures are tested above)
-    import reil.supervisors.train_expert as te
+    import reil.experts.train_expert as te
 
     report = {"balanced_3000_steps": 100, "edge_recovered": 160, "parked_handed_back_within_50": 90,
               "upright_mean_abs_action": 0.5}

@@ -52,6 +52,19 @@ def test_bad_bench_input_is_one_line_error(tmp_path, args, needle):
     assert not (tmp_path / "out").exists(), "nothing may be written on bad input"
 
 
+@pytest.mark.parametrize("argv,table", [((), "reil.cli.main:COMMANDS"), (("bench",), "reil.cli.bench:BENCHES")])
+def test_every_command_is_in_the_help(argv, table):
+    # a command whose module fails to import must fail the CLI, never drop out of its help
+    import importlib
+
+    module, name = table.split(":")
+    r = reil(*argv, "--help")
+    assert r.returncode == 0, r.stderr
+    listed = {ln.split()[0] for ln in r.stdout.splitlines() if ln.startswith("    ") and ln.strip()}
+    missing = sorted(set(getattr(importlib.import_module(module), name)) - listed)
+    assert not missing, f"not in `reil {' '.join(argv)} --help`: {missing}\n{r.stdout}"
+
+
 def test_missing_run_dir_is_one_line_error(tmp_path):
     assert_one_line_error(reil("eval", str(tmp_path / "nope")), "not found")
     assert_one_line_error(reil("train", "--resume", str(tmp_path / "nope")), "not found")

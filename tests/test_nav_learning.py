@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from reil.interaction.nav_online import NavSettings, evaluate, expert_memory, train_offline
+from reil.protocols.nav import NavSettings, evaluate, expert_memory, train_offline
 
 SMALL = NavSettings(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1,
                     demo="none", max_steps=40)
@@ -17,7 +17,7 @@ SMALL = NavSettings(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batc
 
 def drive(learner, state, n=3):
     """Mean supervised steps per episode and the agent's mean proposed speed on its own steps,
-    with the supervisor watching (`nav_online.evaluate`)."""
+    with the supervisor watching (`reil.protocols.nav.evaluate`)."""
     v = []
     rows = evaluate(learner, state, ["oa"], n, seed=0, settings=SMALL,
                     on_episode=lambda ep: v.extend(s.agent_action[0] for s in ep.steps if s.f_demo < 0.5))

@@ -1,4 +1,4 @@
-"""The navigation protocol (reil.interaction.nav_online, reil bench nav, reil run): the sequence
+"""The navigation protocol (reil.protocols.nav, reil bench nav, reil run): the sequence
 agent adapter, online and offline runs, the task queue and the bench's files. Tiny models and
 8-step episodes keep it fast; one learner configuration is shared so that it compiles once."""
 import argparse
@@ -12,7 +12,7 @@ import pytest
 
 from reil.algorithms.sequence import model_inputs, pack_sequence, stack_sequences
 from reil.interaction.loop import run_episode
-from reil.interaction.nav_online import (
+from reil.protocols.nav import (
     NavSettings, SequenceAgent, episode_record, evaluate, init_fn, make_learner, run_online, run_task_queue,
     train_offline,
 )
@@ -128,7 +128,7 @@ def test_offline_training_on_recorded_online_episodes_then_evaluation_gives_the_
     assert [(d, t) for d, t, _ in seen] == [(per_chunk * (i + 1), total) for i in range(total // per_chunk)]
     assert all(isinstance(m["values/q"], float) and np.isfinite(m["losses/critic"]) for *_, m in seen)
     assert wall >= 0.0 and not jax.tree.all(jax.tree.map(lambda a, b: bool(np.all(a == b)), state.actor,
-                                                        init_fn(learner)(jax.random.PRNGKey(10_000)).actor))
+                                                        init_fn(learner)(jax.random.PRNGKey(0)).actor))
     rows = evaluate(learner, state, ["oa"], 1, seed=0, settings=TINY)
     assert len(rows) == 1 and set(METRICS) <= set(rows[0])
 
@@ -225,7 +225,7 @@ def test_bench_nav_online_run_writes_results_json_and_table_with_the_papers_rows
     nav.add_arguments(p)
     args = p.parse_args(["--task", "oa", "--mode", "online", "--algos", "reil", "--episodes", "2",
                          "--latent", "8", "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8",
-                         "--batch", "2", "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
+                         "--batch-size", "2", "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
                          "--out", str(tmp_path), "--no-progress"])
     out = nav.run(args)
     res = json.loads((tmp_path / nav.RESULTS_FILE).read_text())
@@ -260,7 +260,7 @@ def _tiny_bench_args(*extra):
     p = argparse.ArgumentParser()
     nav.add_arguments(p)
     return p.parse_args(["--task", "oa", "--algos", "reil", "--episodes", "2", "--latent", "8",
-                         "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch", "2",
+                         "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch-size", "2",
                          "--epochs-per-episode", "1", "--chunk-blocks", "1", "--max-steps", "8",
                          "--no-progress", "--no-figures", *extra])
 
@@ -370,25 +370,6 @@ def test_results_files_carry_offline_rows_and_welch_tests_between_algorithm_pair
     assert "| TH | offline | HG-DAgger | ours |" in table and "## Welch t-tests" in table
 
 
-@pytest.mark.parametrize("task", ["nav-oa", "nav-th"])
-def test_reil_train_refuses_navigation_tasks_in_one_line_naming_reil_bench_nav(tmp_path, task):
-    import subprocess
-    import sys
-
-    from reil.interaction.train import new_run
-
-    def reil(*args):
-        return subprocess.run([sys.executable, "-m", "reil", *args], capture_output=True, text=True, timeout=300)
-
-    fresh = tmp_path / "fresh"
-    old = new_run(task, "reil", 0, tmp_path / "old").path  # a navigation run directory from before the refusal
-    for r in (reil("train", task, "--run-dir", str(fresh), "--no-progress"), reil("train", "--resume", str(old))):
-        lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-        assert r.returncode != 0 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
-        assert "navigation task" in lines[0] and f"reil bench nav --task {task[4:]}" in lines[0]
-    assert not fresh.exists(), "nothing may be written on a refused task"
-
-
 def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplicates(tmp_path):
     from reil.bench import nav
     from reil.metrics.nav import summarize
@@ -455,9 +436,6 @@ def test_table_shows_each_online_run_in_blocks_of_ten_with_the_take_over_causes(
     assert body[0].startswith("| ReIL seed 0 | 0-9 |") and body[0].endswith("| 3.7 | 10/10 | heading 35, progress 2 |")
     assert body[1].startswith("| ReIL seed 0 | 10-11 |") and body[1].endswith("| 3.5 | 2/2 | heading 7 |")
     assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows[:10]}]) == []
-    del rows[10]["takeovers"]  # a row from before take-overs were recorded
-    assert nav._blocks_md([{"algo": "reil", "seed": 0, "mode": "online", "episodes": rows}])[-1].endswith(
-        "| heading 7, not recorded |")
 
 
 def test_bench_nav_jobs_workers_send_each_episode_once_and_the_kept_ones_first(tmp_path):

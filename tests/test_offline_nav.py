@@ -1,5 +1,5 @@
 """`reil train --offline` on a navigation dataset: the episodes become the sequence memory
-(each with the demonstration nav_online's rule gives it), the sequence learner trains offline,
+(each with the demonstration the protocol's `next_demo` rule gives it), the sequence learner trains offline,
 and the navigation run directory it writes is what `reil eval` evaluates with the supervisor
 watching."""
 from __future__ import annotations
@@ -16,7 +16,7 @@ from reil.data.rundir import RunDir
 from reil.interaction.loop import ZeroAgent, run_episode
 from reil.supervisors.base import AlwaysInControl
 from reil.supervisors.nav import NavSupervisor
-from reil.teleop.nav import NavLearning
+from reil.protocols.nav import NavRun
 
 TINY = ["--latent", "8", "--tc-length", "4", "--tc-filters", "4", "--critic-hidden", "8", "--batch-size", "2",
         "--memory", "2"]
@@ -44,7 +44,7 @@ def test_offline_nav_dataset_trains_a_run_directory_that_eval_reports_nav_metric
 
     rd = RunDir.open(run)
     assert rd.run["task"] == "nav-th" and rd.run["nav"]["settings"]["latent"] == 8
-    nav = NavLearning(rd, resume=False)
+    nav = NavRun(rd, resume=False)
     tr = load_transitions(ds)
     assert nav.counters["episodes"] == 2 and nav.counters["env_steps"] == len(tr) == sum(lengths)
     assert nav.counters["supervised_steps"] == int(tr.f_demo.sum())
@@ -53,7 +53,7 @@ def test_offline_nav_dataset_trains_a_run_directory_that_eval_reports_nav_metric
     np.testing.assert_array_equal(np.asarray(nav.memory.data.demo_len), [0, lengths[0]])
     np.testing.assert_array_equal(np.asarray(nav.memory.data.ep_len), lengths)
     np.testing.assert_array_equal(np.asarray(nav.memory.data.f_demo[1, :lengths[0]]), 1.0)
-    assert nav.demo is not None and len(nav.demo["action"]) == lengths[0]  # conditions evaluation
+    assert nav.demos["th"] is not None and len(nav.demos["th"]["action"]) == lengths[0]  # conditions evaluation
     # 2 epochs x ceil(2 / 2) updates, rounded up to one compiled chunk
     assert json.loads((run / "summary.json").read_text())["updates"] == nav.learner.chunk_blocks * nav.learner.updates_per_block
 
@@ -67,11 +67,11 @@ def test_offline_nav_dataset_trains_a_run_directory_that_eval_reports_nav_metric
     assert len(RunDir.open(run).read_metrics()) == 0  # eval wrote nothing
 
 
-def test_offline_refuses_epochs_for_cartpole_and_set_for_navigation(tmp_path, capsys):
+def test_offline_refuses_epochs_for_cartpole_and_unknown_navigation_settings(tmp_path, capsys):
     _dataset(tmp_path / "nav")
     assert main(["train", "--offline", str(tmp_path / "nav"), "--run-dir", str(tmp_path / "r"),
-                 "--set", "beta=0.2", *TINY]) == 2
-    assert "--set is not available for navigation" in capsys.readouterr().err
+                 "--set", "no_such_field=0.2", *TINY]) == 2
+    assert "unknown navigation setting(s) no_such_field" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
     env = gym.make("reil/ContinuousCartPole-v0")
@@ -80,6 +80,8 @@ def test_offline_refuses_epochs_for_cartpole_and_set_for_navigation(tmp_path, ca
                                  max_steps=10).steps)
     assert main(["train", "--offline", str(tmp_path / "cp"), "--run-dir", str(tmp_path / "c"), "--epochs", "3"]) == 2
     assert "--epochs is for navigation datasets" in capsys.readouterr().err
+    assert main(["train", "--offline", str(tmp_path / "cp"), "--run-dir", str(tmp_path / "c"), "--latent", "3"]) == 2
+    assert "--latent: navigation options" in capsys.readouterr().err
 
 
 def _cartpole_sup():

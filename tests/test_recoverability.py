@@ -1,4 +1,4 @@
-"""The take-over oracle (`reil.supervisors.recoverability`): rollouts, the pole-lost proof, LQR."""
+"""The take-over oracle (`reil.experts.recoverability`): rollouts, the pole-lost proof, LQR."""
 import math
 
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import numpy as np
 from reil.envs.cartpole import THETA_FAIL, cartpole_failed, cartpole_step
 from reil.supervisors.cartpole import ExpertPolicy
 from reil.supervisors.cartpole import SPEC_D_GOOD, in_d_good, make_d_good
-from reil.supervisors.recoverability import HORIZON, NEVER, lqr_gain, lqr_policy, pole_lost, rollout, savable, steps_up
+from reil.experts.recoverability import HORIZON, NEVER, lqr_gain, lqr_policy, pole_lost, rollout, savable, steps_up
 
 DEG = math.pi / 180.0
 UPRIGHT = [0.0, 0.0, 0.01, 0.0]

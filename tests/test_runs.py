@@ -172,3 +172,14 @@ def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
     assert not (tmp_path / "bad").exists()
     with pytest.raises(ValueError, match="only CartPole runs"):
         new_run("nav-oa", "reil", 0, tmp_path / "nav", expert=moved)
+
+
+def test_a_seed_in_the_benchmark_batch_runs_as_it_does_alone():
+    """`reil bench cartpole`'s seed groups of one: a table row is `reil train cartpole --seed S`,
+    whatever the batch. (With the whole batch at once, `--seed-group 0`, seed 1 took another
+    course within these 500 steps on the development machine: XLA rounded the batch of two
+    otherwise than a batch of one. How often that happens depends on the CPU, so it is not asserted.)"""
+    budget, seeds = 500, [0, 1]
+    key = lambda r: (r["supervised_steps"], r["env_steps"], r["episodes"], r["episode_lengths"])  # noqa: E731
+    alone = [key(bench.run_algo("reil", [s], budget)["runs"][0]) for s in seeds]
+    assert [key(r) for r in bench.run_algo("reil", seeds, budget)["runs"]] == alone

@@ -45,6 +45,16 @@ def batch_of(*seqs):
     return jax.tree.map(jnp.asarray, stack_sequences(list(seqs)))
 
 
+def assert_leaves_close(got, want, rtol, atol):
+    """Two different computations of the same pytree (cut and uncut, fused differently) agree to
+    rounding: float32 sums taken in another order differ by a few steps of the largest term, so
+    each leaf's tolerance scales with its largest entry (a gradient that cancels to near zero has
+    no meaningful relative error), and with a floor for leaves that are all near zero."""
+    for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        x, y = np.asarray(x), np.asarray(y)
+        np.testing.assert_allclose(x, y, rtol=rtol, atol=atol + rtol * float(np.abs(y).max(initial=0.0)))
+
+
 def test_pack_sequence_puts_demo_then_episode_then_bootstrap_frame():
     seq = hand_built(False)
     assert (int(seq.demo_len), int(seq.ep_len)) == (2, 6)
@@ -192,9 +202,9 @@ def test_updates_over_minibatches_cut_after_their_longest_sequence_equal_the_unc
                     lambda b: jax.grad(lrn.actor_loss, has_aux=True)(st.actor, st.critic, b, True)):
         grad_of = jax.jit(grad_of)  # compiled: faster than op-by-op dispatch of this model
         (g_whole, m_whole), (g_cut, m_cut) = grad_of(batch), grad_of(cut_sequences(batch, 12))
-        for x, y in zip(jax.tree.leaves(g_whole), jax.tree.leaves(g_cut)):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-7)
-        assert all(abs(float(m_whole[k]) - float(m_cut[k])) < 1e-6 for k in m_whole)
+        assert_leaves_close(g_cut, g_whole, rtol=1e-4, atol=1e-7)
+        for k in m_whole:  # the critic loss is about 265: 1e-6 is below one float32 step there
+            np.testing.assert_allclose(float(m_cut[k]), float(m_whole[k]), rtol=1e-5, atol=1e-6, err_msg=k)
     # the plumbing: the chunk draws train_block's minibatches (uncut, the two paths agree) and
     # cuts them to 12 frames
     plan, length = lrn.plan_chunk(mem, jax.random.PRNGKey(5))
@@ -202,8 +212,7 @@ def test_updates_over_minibatches_cut_after_their_longest_sequence_equal_the_unc
     uncut, _ = lrn._train_chunk_cut(st, mem, plan, 24)
     whole, _ = lrn._train_chunk_whole(st, mem, jax.random.PRNGKey(5))
     assert int(uncut.step) == int(whole.step) == 2
-    for x, y in zip(jax.tree.leaves(uncut), jax.tree.leaves(whole)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+    assert_leaves_close(uncut, whole, rtol=1e-5, atol=1e-6)
 
 
 def test_demonstration_lets_the_model_imitate_what_the_task_wants():

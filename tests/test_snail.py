@@ -215,4 +215,4 @@ def test_batch_elements_do_not_affect_each_other():
     np.testing.assert_array_equal(out0[0], out1[0])
     assert np.any(out0[1] != out1[1])
     single = model.apply(params, jax.tree.map(lambda a: a[:1], inp))
-    np.testing.assert_allclose(single[0], out0[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(single[0], out0[0], rtol=1e-5, atol=1e-6)  # another shape: another program

@@ -12,9 +12,9 @@ import pygame
 import reil  # noqa: F401
 from reil.data.dataset import DatasetWriter, load_transitions
 from reil.data.rundir import RunDir
-from reil.interaction.nav_online import NavSettings, SequenceAgent
+from reil.protocols.nav import NavRun, NavSettings, SequenceAgent, create_run, run_spec
 from reil.supervisors.human import NAV_CONTROLS, HumanSupervisor, KeyboardTeleop
-from reil.teleop.nav import NavLearning, NavSession, new_nav_run
+from reil.teleop.nav import NavSession
 from reil.teleop.window import NAV_SCENE, PacedEnv, TeleopWindow, nav_scene
 
 TINY = NavSettings(latent=8, tc_length=4, tc_filters=4, critic_hidden=8, batch_size=2, epochs_per_episode=64,
@@ -31,7 +31,7 @@ def _leaves(tree):
 
 
 def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_learner(tmp_path):
-    rd = new_nav_run("nav-oa", "reil", 0, tmp_path / "run", TINY, memory_capacity=4)
+    rd = create_run(tmp_path / "run", run_spec(["oa"], "reil", 0, TINY, protocol="teleop", memory_capacity=4))
     human = HumanSupervisor([KeyboardTeleop(NAV_CONTROLS)])
     window = TeleopWindow(human, nav_scene, NAV_SCENE)
     pygame.event.clear()
@@ -83,7 +83,7 @@ def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_
     for _, seconds, fps in training:  # each: 64 epochs of compiled chunks (compiled before episode 1)
         assert seconds > 0.2 and fps >= 30.0
 
-    resumed = NavLearning(RunDir.open(tmp_path / "run"))
+    resumed = NavRun(RunDir.open(tmp_path / "run"))
     assert resumed.counters["episodes"] == 2 and int(resumed.memory.size) == 2
     for a, b in zip(final, _leaves(resumed.state)):
         np.testing.assert_array_equal(a, b)

@@ -4,11 +4,14 @@ The paper's hyper-parameters live here and nowhere else: `PAPER_HPARAMS[env_fami
 tables "Simulated Cartpole Algorithm Parameters" and "Mobile Robot Navigation Algorithm
 Parameters"; `VARIANTS` says what each named algorithm changes. `make_config(algo, env)` joins
 the two; the result is hashable (a static argument of `jax.jit`) and round-trips through JSON.
+Tasks outside the paper use the `general` family (`GENERAL_HPARAMS`, `general_config`), whose
+`r_int` and `alpha` are derived from the declared bounds of the task reward.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 
 from reil.algorithms.flags import check_r_int
@@ -194,13 +197,94 @@ VARIANTS: dict[str, dict] = {
 ALGORITHMS = tuple(VARIANTS)
 ENV_FAMILIES = tuple(PAPER_HPARAMS)
 
+# Tasks outside the paper (`reil.ReIL` on any Gymnasium env, `reil.register_task`). TD3's
+# learning rates, target noise, tau and delay (Fujimoto et al. 2018; TD3+BC keeps them), because
+# the paper's CartPole table is tuned to one 4-D task at 50 updates per step: its actor_lr of 1e-6
+# barely moves a new task's actor within thousands of steps, and its nav table updates only
+# between episodes. Not TD3's one update per step on batches of 256 with 256-256 networks: a
+# supervisor's corrections are few and costly, so each is reused by 4 updates per step, on batches
+# of 64 with the paper's 100-100 networks, which keeps those updates cheap on a CPU (Pendulum-v1,
+# 3,000 steps, 2026-12-18: supervised steps per episode from 141 to 85, first vs last 3 episodes,
+# in 17 s; 256-256, batch 256, 2 updates: 138 to 122 in 62 s, the shared machine busier). No
+# weight decay (TD3 has none); exploration noise 0.1 of the half range (TD3's 0.1 max_action).
+# A replay memory of 100k rows, not 1M: the whole memory is checkpointed after every episode.
+# `r_int` and `alpha` are derived from the reward bounds by `general_config`.
+GENERAL_HPARAMS: dict = dict(
+    batch_size=64, updates_per_step=4, actor_lr=3e-4, actor_weight_decay=0.0, critic_lr=3e-4,
+    gamma=0.99, tau=0.005, target_noise=0.2, target_noise_clip=0.5, policy_delay=2, beta=0.1,
+    exploration_noise=0.1, hidden=(100, 100), activation="relu", buffer_capacity=100_000,
+)
+GENERAL_FAMILY = "general"
+FAMILIES = (*ENV_FAMILIES, GENERAL_FAMILY)
+TD3_BC_ALPHA = 2.5  # TD3+BC's weight of the normalised Q term (Fujimoto & Gu 2021)
 
-def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILConfig:
-    """The paper's configuration of `algo` on `env_family`, with optional field overrides."""
+
+def derive_r_int(r_task_min: float, gamma: float) -> float:
+    """An `r_int` that satisfies `r_int < min(R_task)/(1-gamma)` (paper Eq. 6) with a margin of
+    10% of the bound (at least 1), and is never above the worst one-step reward: a take-over
+    must cost more than any trajectory of the worst rewards the agent could collect instead."""
+    bound = r_task_min / (1.0 - gamma)
+    return float(min(r_task_min, bound - max(0.1 * abs(bound), 1.0)))
+
+
+def derive_alpha(r_int: float, reward_bounds: tuple[float, float], gamma: float) -> float:
+    """TD3+BC's `2.5 / mean|Q|`, computed once from the declared bounds of Q instead of per
+    minibatch (the learner keeps the paper's fixed `alpha`): `|Q|` is at most the larger of
+    `|r_int|` and `max|R_task| / (1-gamma)`. For CartPole's bounds (1, 1) this gives 0.025; the
+    paper's table has 0.05. Assumes actions of order 1, as TD3+BC's normalised actions are."""
+    scale = max(abs(r_int), max(abs(b) for b in reward_bounds) / (1.0 - gamma), 1e-6)
+    return float(TD3_BC_ALPHA / scale)
+
+
+def general_config(algo: str = "reil", *, reward_bounds: tuple[float, float] | None = None, **overrides) -> ReILConfig:
+    """`algo` on a task outside the paper: `GENERAL_HPARAMS`, `r_int` from `derive_r_int` and
+    `alpha` from `derive_alpha`, then `overrides` (any field; an explicit `r_int` is still checked
+    against Eq. 6). `reward_bounds=(low, high)` bounds one step's task reward; `r_task_min=low`
+    alone also works (then `alpha` uses `low` only)."""
     if algo not in VARIANTS:
         raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
+    fields = {f.name for f in dataclasses.fields(ReILConfig)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+    if reward_bounds is not None:
+        try:
+            low, high = (float(b) for b in reward_bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"reward_bounds must be (low, high) of one step's reward, got {reward_bounds!r}") from None
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise ValueError(f"reward_bounds must be finite with low <= high, got {reward_bounds!r}")
+        if "r_task_min" in overrides and float(overrides["r_task_min"]) != low:
+            raise ValueError(f"r_task_min={overrides['r_task_min']} contradicts reward_bounds low={low}")
+        bounds = (low, high)
+    elif "r_task_min" in overrides:
+        low = float(overrides["r_task_min"])
+        bounds = (low, low)
+    else:
+        needs_r_int = VARIANTS[algo].get("critic", True) and VARIANTS[algo].get("reward", "reil") == "reil"
+        if needs_r_int:
+            raise ValueError("cannot derive r_int: declare the bounds of one step's task reward, "
+                             "reward_bounds=(low, high) (or r_task_min=low), so that r_int < low/(1-gamma) holds")
+        bounds = (0.0, 1.0)  # IARL's reward is 1 - f_demo; BC-only variants have no critic
+        low = 0.0
+    gamma = float(overrides.get("gamma", GENERAL_HPARAMS["gamma"]))
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma}")
+    r_int = float(overrides.get("r_int", derive_r_int(low, gamma)))
+    derived = dict(r_task_min=low, r_int=r_int, alpha=derive_alpha(r_int, bounds, gamma))
+    return ReILConfig(algo=algo, **{**GENERAL_HPARAMS, **derived, **VARIANTS[algo], **overrides})
+
+
+def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILConfig:
+    """The paper's configuration of `algo` on `env_family`, with optional field overrides;
+    `env_family="general"` is `general_config(algo, **overrides)` (which also takes
+    `reward_bounds`)."""
+    if algo not in VARIANTS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
+    if env_family == GENERAL_FAMILY:
+        return general_config(algo, **overrides)
     if env_family not in PAPER_HPARAMS:
-        raise ValueError(f"unknown environment family {env_family!r}; choose from {', '.join(ENV_FAMILIES)}")
+        raise ValueError(f"unknown environment family {env_family!r}; choose from {', '.join(FAMILIES)}")
     fields = {f.name for f in dataclasses.fields(ReILConfig)}
     unknown = set(overrides) - fields
     if unknown:
@@ -208,4 +292,5 @@ def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILCon
     return ReILConfig(algo=algo, **{**PAPER_HPARAMS[env_family], **VARIANTS[algo], **overrides})
 
 
-__all__ = ["ReILConfig", "make_config", "ALGORITHMS", "AUTHORS_CODE", "ENV_FAMILIES", "PAPER_HPARAMS", "VARIANTS"]
+__all__ = ["ReILConfig", "make_config", "general_config", "derive_r_int", "derive_alpha", "ALGORITHMS", "AUTHORS_CODE",
+           "ENV_FAMILIES", "FAMILIES", "GENERAL_HPARAMS", "PAPER_HPARAMS", "VARIANTS"]

@@ -214,9 +214,9 @@ class SequenceLearner:
     tc_length: int = 75
     tc_filters: int = 30
     prev_action: bool = False
+    """Feed the executed `a_{t-1}` too (`reil.protocols.nav.NavSettings.prev_action` says which
+    question it answers; the paper's model does not)."""
     critic_hidden: int = 100
-    tf_weight: float = 1.0
-    """Weight of the f_tf binary cross-entropy in the actor objective (the paper adds it unweighted)."""
     chunk_blocks: int = 8
     """TD3 blocks per jitted training call; the epoch schedule runs whole chunks."""
     length_buckets: int = 1
@@ -324,7 +324,7 @@ class SequenceLearner:
         w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros_like(batch.f_demo)
         bc_err = jnp.sum((a - batch.action) ** 2, axis=-1)
         tf_bce = optax.sigmoid_binary_cross_entropy(tf_logit, batch.f_s)
-        loss = masked_mean(-q_term + w * bc_err + self.tf_weight * tf_bce, mask)
+        loss = masked_mean(-q_term + w * bc_err + tf_bce, mask)  # the f_tf BCE unweighted, as the paper adds it
         return loss, {"losses/actor": loss, "losses/bc": masked_mean(w * bc_err, mask),
                       "losses/tf": masked_mean(tf_bce, mask)}
 

@@ -27,7 +27,7 @@ from reil.tasks import get_task
 CARTPOLE = get_task("cartpole")  # budget and success length have their one home there
 SUCCESS_LEN = CARTPOLE.success_len
 DEFAULT_ALGOS = ("reil", "reil-only-rl", "hg-dagger", "iarl")
-SEED_GROUP = 0  # see Protocol.seed_group
+SEED_GROUP = 1  # see Protocol.seed_group: each seed computed as it is alone, so a row is `reil train --seed S`
 
 
 def add_arguments(p) -> None:
@@ -64,8 +64,9 @@ def add_arguments(p) -> None:
                         "the results are those of --jobs 1")
     p.add_argument("--seed-group", type=int, default=SEED_GROUP, metavar="G",
                    help=f"seeds computed together; the groups of a batch run one after the other (default {SEED_GROUP}: "
-                        "the whole batch at once). Cache blocking, faster (2: about 16%% per update at 20 seeds), but "
-                        "XLA rounds some kernels differently for another batch size, so runs can differ from G=0's")
+                        "each seed as it is alone, so every run is `reil train cartpole --seed S` exactly; 0: the whole "
+                        "batch at once). XLA rounds some float32 kernels differently for another batch size, so with "
+                        "G > 1 runs can take another course than alone")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -126,7 +127,7 @@ def _machine() -> dict:
 
 def run(args) -> dict:
     from reil.bench import report
-    from reil.cli.common import parse_overrides
+    from reil.errors import parse_overrides
     from reil.supervisors.cartpole import expert_record, make_d_good
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]

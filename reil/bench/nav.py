@@ -1,7 +1,7 @@
 """Navigation table of the paper (SPEC 4): online / offline IIL with MimeticSNAIL on OA or TH.
 
 `reil bench nav --task oa|th --mode online|offline --algos reil,reil-only-bc,hg-dagger
---episodes 100 --seeds 1 --out DIR` runs `reil.interaction.nav_online` per algorithm and seed
+--episodes 100 --seeds 1 --out DIR` runs `reil.protocols.nav` per algorithm and seed
 and writes to `--out`:
 
 - `results.json`: `meta` (command, sizes, config of every algorithm, times), `runs` (per run
@@ -22,7 +22,7 @@ at each tenth of its training (also logged as it goes).
 Nothing is lost when a long run stops: the two files are rewritten (atomically) after every
 episode, the run in progress marked `"complete": false` and named in the table, and every online
 run keeps a run directory `--out/runs/ALGO-sSEED` (checkpoint after every episode, metrics,
-TensorBoard; `reil.interaction.nav_online`). The same command with `--resume` continues each run
+TensorBoard; `reil.protocols.nav`). The same command with `--resume` continues each run
 from its last finished episode, exactly as if it had not stopped. Offline mode with
 `--online-from DIR ...` trains on the finished online runs kept in those directories instead of
 running them again. Runs made side by
@@ -30,8 +30,10 @@ side in separate processes (one algorithm per core) are combined with
 `reil bench nav --merge DIR DIR ... --out DIR`, which checks that they share task, mode, sizes and
 episode count.
 
-The size knobs (`--latent`, `--tc-length`, ...) shrink the model for CPU; every value used is
-in `meta.settings`, and the table says when the run is not the paper's protocol.
+The model sizes are `--preset paper|cpu` (`reil.protocols.nav.PRESETS`), the size flags
+(`--latent`, `--tc-length`, ..., `--batch-size`) and `--set KEY=VALUE` for any other navigation
+setting or config field, as in every navigation command; every value used is in
+`meta.settings`, and the table says when the run is not the paper's protocol.
 """
 from __future__ import annotations
 
@@ -80,20 +82,10 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="docs/results/nav")
     p.add_argument("--offline-epochs", type=int, default=100, help="offline: passes over the pooled online data")
     p.add_argument("--eval-episodes", type=int, default=20, help="offline: evaluation episodes per algorithm")
-    g = p.add_argument_group("sizes (defaults: the paper's; shrink for CPU, recorded in meta)")
-    g.add_argument("--latent", type=int, default=100)
-    g.add_argument("--tc-length", type=int, default=75)
-    g.add_argument("--tc-filters", type=int, default=30)
-    g.add_argument("--critic-hidden", type=int, default=100)
-    g.add_argument("--batch", type=int, default=None, help="minibatch of sequences (paper: 32)")
-    g.add_argument("--epochs-per-episode", type=int, default=None, help="paper: 10")
-    g.add_argument("--chunk-blocks", type=int, default=4, help="TD3 blocks per compiled training call")
-    g.add_argument("--length-buckets", type=int, default=1,
-                   help="updates skip the padding after a minibatch's longest sequence, cut to one of this many "
-                        "lengths (default 1: never, the earlier path draw for draw; docs/snail.md)")
-    g.add_argument("--max-steps", type=int, default=75, help="steps per episode (the env's limit: 75)")
-    g.add_argument("--demo", default="last-success", choices=("last-success", "expert", "none"),
-                   help="what conditions an episode (reil.interaction.nav_online)")
+    from reil.protocols.nav import add_nav_options
+
+    add_nav_options(p, preset="paper", with_set=True)
+    p.add_argument("--max-steps", type=int, default=None, help="steps per episode (the env's limit: 75)")
     p.add_argument("--resume", action="store_true",
                    help="continue the online runs kept in --out/runs from their last finished episode")
     p.add_argument("--online-from", nargs="+", metavar="DIR", default=None,
@@ -112,38 +104,28 @@ def add_arguments(p) -> None:
 
 
 def _settings(args):
-    from reil.interaction.nav_online import NavSettings
+    from reil.protocols.nav import nav_settings
 
-    return NavSettings(latent=args.latent, tc_length=args.tc_length, tc_filters=args.tc_filters,
-                       critic_hidden=args.critic_hidden, batch_size=args.batch,
-                       epochs_per_episode=args.epochs_per_episode, chunk_blocks=args.chunk_blocks,
-                       length_buckets=args.length_buckets,
-                       demo=args.demo, max_steps=args.max_steps)
+    return nav_settings(args, **({} if args.max_steps is None else {"max_steps": args.max_steps}))
 
 
 def _is_paper_protocol(args, settings) -> bool:
-    from reil.interaction.nav_online import NavSettings
-
-    paper = NavSettings()
-    same = all(getattr(settings, k) == getattr(paper, k) for k in
-               ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode", "max_steps"))
-    return same and args.episodes == 100 and len(_tasks(args)) == 1
+    return settings.is_paper() and args.episodes == 100 and len(_tasks(args)) == 1
 
 
 def _tasks(args) -> tuple[str, ...]:
-    from reil.cli.main import UserError
-    from reil.interaction.nav_online import NAV_ENVS
+    from reil.errors import UserError
+    from reil.protocols.nav import parse_tasks
 
-    tasks = tuple(t.strip() for t in args.task.split(",") if t.strip())
-    bad = [t for t in tasks if t not in NAV_ENVS]
-    if not tasks or bad:
-        raise UserError(f"unknown task {','.join(bad) or args.task!r}; choose from {', '.join(NAV_ENVS)}")
-    return tasks
+    try:
+        return parse_tasks(args.task)
+    except ValueError as e:
+        raise UserError(str(e)) from None
 
 
 def _algos(spec: str) -> list[str]:
     from reil.algorithms.config import VARIANTS
-    from reil.cli.main import UserError
+    from reil.errors import UserError
 
     algos = list(dict.fromkeys(a.strip() for a in spec.split(",") if a.strip()))
     bad = [a for a in algos if a not in VARIANTS]
@@ -155,9 +137,9 @@ def _algos(spec: str) -> list[str]:
 
 
 def run(args) -> dict:
-    from reil.cli.main import UserError
+    from reil.errors import UserError
     from reil.data.rundir import CHECKPOINT_FILE
-    from reil.interaction.nav_online import evaluate, make_learner, merge_memories, run_online, train_offline
+    from reil.protocols.nav import evaluate, make_learner, merge_memories, run_online, train_offline
     from reil.metrics.nav import summarize
 
     if args.merge:
@@ -165,10 +147,7 @@ def run(args) -> dict:
     tasks, algos = _tasks(args), _algos(args.algos)
     if args.episodes < 1 or args.seeds < 1:
         raise UserError("--episodes and --seeds must be >= 1")
-    try:
-        settings = _settings(args)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    settings = _settings(args)
     if (args.online_from or args.pool_algos) and args.mode != "offline":
         raise UserError("--online-from and --pool-algos are about offline training; they need --mode offline")
     if args.jobs < 1:
@@ -262,7 +241,7 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
     is rewritten after every episode of any run (the runs in progress marked incomplete); the
     finished runs are listed seed by seed in `--algos` order, as one process lists them."""
     from reil.bench.parallel import run_pinned
-    from reil.cli.main import UserError
+    from reil.errors import UserError
 
     order = {(a, s): i for i, (s, a) in enumerate((s, a) for s in seeds for a in algos)}
     items = [(a, s, tuple(tasks), args.episodes, settings, str(_online_run_dir(args, out, a, s)))
@@ -306,7 +285,7 @@ def _online_worker(item, report) -> dict:
     """One online run in a `run_pinned` worker. After each episode the rows the parent has not
     had yet go to it (the kept ones of a resumed run with the first): the messages stay the size
     of an episode instead of growing with the run."""
-    from reil.interaction.nav_online import run_online
+    from reil.protocols.nav import run_online
 
     algo, seed, tasks, episodes, settings, run_dir = item
     sent = 0
@@ -356,7 +335,7 @@ def _episodes_kept(run_dir: Path) -> int:
 def _online_run_dir(args, out: Path, algo: str, seed: int) -> Path:
     """Where the online run of `algo`, `seed` is kept: a finished run under `--online-from`, or
     `out/runs/ALGO-sSEED` (refused when it holds an earlier run and `--resume` is not given)."""
-    from reil.cli.main import UserError
+    from reil.errors import UserError
 
     name = f"{algo}-s{seed}"
     if args.online_from:
@@ -399,7 +378,7 @@ def merge(dirs, out: Path, figures: bool = True) -> dict:
     (mode, algorithm, seed) twice; incomplete runs stay marked as such. Sources may differ in the
     settings that only change speed (`NavSettings.SPEED_ONLY`): `meta.settings` is the first
     source's, and `merged_from` keeps each source's values of those."""
-    from reil.interaction.nav_online import NavSettings
+    from reil.protocols.nav import NavSettings
 
     sources = []
     for d in dirs:
@@ -446,7 +425,7 @@ def _protocol(meta: dict, key: str):
     """`meta[key]` as far as it decides the results: settings without the `SPEED_ONLY` ones
     (those only change how fast a run trains, so runs that differ in them still make one table;
     each source's values are kept in `merged_from`)."""
-    from reil.interaction.nav_online import NavSettings
+    from reil.protocols.nav import NavSettings
 
     v = meta.get(key)
     return NavSettings.protocol(v) if key == "settings" and isinstance(v, dict) else v
@@ -580,7 +559,7 @@ def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
         return []
     out = ["", f"## Over the run: blocks of {n} episodes", "",
            "steps/ep, angular acc., supervised/ep, successes; `why`: supervised steps per take-over cause "
-           "(`takeovers` in the rows; only runs that record them).", "",
+           "(`takeovers` in the rows).", "",
            "| run | episodes | steps/ep | angular acc. | supervised/ep | success | why |",
            "|---|---|---|---|---|---|---|"]
     for r in online:
@@ -589,12 +568,10 @@ def _blocks_md(runs: list[dict], n: int = MOVING_AVERAGE) -> list[str]:
             b = eps[lo:lo + n]
             why: dict = {}
             for e in b:
-                for t in e.get("takeovers") or ():
+                for t in e["takeovers"]:
                     k = "+".join(t["why"] or ["reset"])
                     why[k] = why.get(k, 0) + t["steps"]
             causes = [f"{k} {v}" for k, v in sorted(why.items(), key=lambda kv: -kv[1])]
-            if any("takeovers" not in e for e in b):
-                causes.append("not recorded")
             cause = ", ".join(causes) or "-"
             out.append(f"| {LABELS.get(r['algo'], r['algo'])} seed {r['seed']} | {lo}-{lo + len(b) - 1} | "
                        f"{np.mean([e['episode_length'] for e in b]):.1f} | "

@@ -21,6 +21,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from reil.errors import UserError
+
 
 def add_arguments(p) -> None:
     p.add_argument("--updates", type=int, default=5000, help="learner updates to time")
@@ -158,8 +160,6 @@ def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
 
 def run(args) -> dict:
     if args.updates < 1 or args.loop_steps < 1 or args.repeats < 1:
-        from reil.cli.main import UserError
-
         raise UserError("--updates, --loop-steps and --repeats must be >= 1")
     out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                                               "jax": jax.__version__, "device": str(jax.devices()[0]),

@@ -1,10 +1,13 @@
 """`reil bench NAME ...`: each benchmark is a module `reil.bench.NAME` with
-`add_arguments(parser)` and `run(args) -> dict`; the result is printed as one JSON object."""
+`add_arguments(parser)` and `run(args) -> dict`; the result is printed as one JSON object. Every
+benchmark module is imported when the parser is built: one that fails to import is an error, not a
+benchmark missing from `reil bench --help`."""
 from __future__ import annotations
 
+import importlib
 import json
 
-from reil.cli.main import UserError, import_optional
+from reil.errors import UserError
 
 BENCHES = {
     "throughput": "reil.bench.throughput",
@@ -20,9 +23,7 @@ def add_parser(sub) -> None:
     bsub = p.add_subparsers(dest="bench", metavar="NAME")
     bsub.required = True
     for name, module in BENCHES.items():
-        mod = import_optional(module)
-        if mod is None:
-            continue
+        mod = importlib.import_module(module)
         bp = bsub.add_parser(name, help=(mod.__doc__ or "").strip().splitlines()[0] if mod.__doc__ else None)
         mod.add_arguments(bp)
         bp.set_defaults(handler=lambda a, m=mod: _run(m, a))

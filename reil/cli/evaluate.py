@@ -2,12 +2,13 @@
 
 CartPole: without a supervisor (episode lengths, failures). Navigation: the sequence learner
 with the simulated supervisor watching, as SPEC 4 evaluates offline runs (the four navigation
-metrics, successes, failures); see `reil.interaction.evaluate`."""
+metrics, successes, failures); see `reil.interaction.evaluate` and `reil.protocols.nav.evaluate_run`.
+Every command that writes a run directory writes one this reads."""
 from __future__ import annotations
 
 import json
 
-from reil.cli.common import user_errors
+from reil.errors import user_errors
 
 
 def add_parser(sub) -> None:
@@ -21,8 +22,10 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from reil.data.rundir import RunDir
     from reil.interaction.evaluate import evaluate
+    from reil.protocols.nav import evaluate_run, is_nav_run
 
     with user_errors():
-        r = evaluate(RunDir.open(args.run_dir), args.episodes, args.seed)
+        rd = RunDir.open(args.run_dir)
+        r = (evaluate_run if is_nav_run(rd) else evaluate)(rd, args.episodes, args.seed)
     print(json.dumps(r))
     return 0

@@ -6,8 +6,7 @@ import json
 import sys
 
 from reil.algorithms.config import NOISE_FORMS  # plain data, no JAX: the parser stays quick
-from reil.cli.common import parse_overrides, user_errors
-from reil.cli.main import UserError
+from reil.errors import UserError, parse_overrides, user_errors
 
 
 def add_parser(sub) -> None:
@@ -49,7 +48,7 @@ def add_parser(sub) -> None:
 
 def _train(args) -> int:
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import train_cartpole_expert
+    from reil.experts.train_expert import train_cartpole_expert
 
     if args.max_steps < 1:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
@@ -67,7 +66,7 @@ def _train(args) -> int:
 
 
 def _lqr(args) -> int:
-    from reil.supervisors.train_expert import write_lqr_expert
+    from reil.experts.train_expert import write_lqr_expert
 
     with user_errors():
         record = write_lqr_expert(args.out)
@@ -78,7 +77,7 @@ def _lqr(args) -> int:
 def _check(args) -> int:
     from reil.models.policy import load_policy
     from reil.supervisors.cartpole import expert_path
-    from reil.supervisors.train_expert import expert_report
+    from reil.experts.train_expert import expert_report
 
     if args.trials < 1:
         raise UserError(f"--trials must be >= 1, got {args.trials}")

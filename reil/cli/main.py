@@ -1,8 +1,12 @@
 """The `reil` command line. Each command lives in its own module under `reil.cli`, exposing
 `add_parser(subparsers)`; a command's handler returns an exit code.
 
-Errors a user can cause (bad names, bad values, missing files) are raised as `UserError` and
-reported as one line on stderr with exit code 2 - never a traceback.
+Errors a user can cause (bad names, bad values, missing files) are raised as `reil.errors.UserError`
+and reported as one line on stderr with exit code 2 - never a traceback.
+
+Every command module is imported when the parser is built: one that fails to import is an error,
+never a command silently missing from `reil --help`. So that `reil --help` stays quick, command
+modules keep their heavy imports (JAX, MuJoCo) inside their handlers.
 """
 from __future__ import annotations
 
@@ -10,7 +14,9 @@ import argparse
 import importlib
 import sys
 
-# command name -> module; a module that is not present yet reports itself as unavailable.
+from reil.errors import UserError  # also re-exported: some commands still import it from here
+
+# command name -> module, in `reil --help`'s order
 COMMANDS = {
     "train": "reil.cli.train",
     "eval": "reil.cli.evaluate",
@@ -22,29 +28,12 @@ COMMANDS = {
 }
 
 
-class UserError(Exception):
-    """A problem with the user's input: printed as one line, exit status 2."""
-
-
-def import_optional(module: str):
-    """The module, or None where it is not part of this installation (a missing dependency of
-    a present module still raises)."""
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name != module:
-            raise
-        return None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="reil", description="Train an agent by correcting it (ReIL).")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for module in COMMANDS.values():
-        mod = import_optional(module)
-        if mod is not None:
-            mod.add_parser(sub)
+        importlib.import_module(module).add_parser(sub)
     return p
 
 
@@ -62,7 +51,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # run through the package module, so UserError is the class the commands raise
-    from reil.cli.main import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -1,18 +1,15 @@
 """`reil record TASK --episodes N --dataset ID`: a simulated supervisor, no window, the agent
 learning online as in `reil train`; every episode is appended to a Minari dataset as it ends.
 
-`reil record nav --task oa|th` records the navigation expert's (`NavSupervisor`)
+`reil record nav-oa|nav-th` records the navigation expert's (`NavSupervisor`)
 interventions on the sequence learner's agent, trained between episodes as in
-`reil.interaction.nav_online` (`reil.teleop.nav`); `--no-learn`: on a zero agent."""
+`reil.protocols.nav` (`reil.teleop.nav`); `--no-learn`: on a zero agent."""
 from __future__ import annotations
 
 import argparse
 
-from reil.cli.common import parse_overrides, user_errors
-from reil.cli.main import UserError
 from reil.cli.teleop import add_nav_learner_args, open_nav_learner
-
-NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
+from reil.errors import UserError, parse_overrides, user_errors
 
 
 def add_parser(sub) -> None:
@@ -21,15 +18,15 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("record", help="record a dataset with a simulated supervisor (no window)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("task", help=f"task: {', '.join([*TASKS, 'nav'])}")
-    p.add_argument("--task", dest="nav_task", choices=sorted(NAV_ENVS), default="oa", help="navigation task")
+    p.add_argument("task", help=f"task: {', '.join(TASKS)}")
     p.add_argument("--episodes", type=int, required=True, help="episodes to add")
     p.add_argument("--dataset", required=True, help="Minari dataset id (e.g. reil/cartpole-sim-v0) or a path")
     p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-dir", default=None, help="learner run directory (default runs/record-TASK-ALGO-sSEED; "
                                                    "an existing one is resumed)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field (navigation: any NavSettings or ReILConfig field)")
     p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
     p.add_argument("--no-learn", action="store_true", help="record without a learner (the agent proposes zero)")
     add_nav_learner_args(p)
@@ -50,13 +47,15 @@ def run(args) -> int:
     if args.max_steps is not None and args.max_steps < 1:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     with user_errors():
-        if args.task == "nav":
-            from reil.supervisors.nav import NavSupervisor
+        nav = get_task(args.task).family == "nav"
+        if nav:
+            from reil.protocols.nav import NAV_ENVS, make_supervisor
 
-            task_name, env, sup, rd = f"nav-{args.nav_task}", gym.make(NAV_ENVS[args.nav_task]), NavSupervisor(), None
+            short = args.task.removeprefix("nav-")
+            task_name, env, sup, rd = args.task, gym.make(NAV_ENVS[short]), make_supervisor(), None
             mode = "none"
             if not args.no_learn:
-                rd = open_nav_learner("record", args)
+                rd = open_nav_learner("record", short, args)
         else:
             task = get_task(args.task)
             task_name, env, sup = task.name, gym.make(task.env_id), task.make_supervisor()
@@ -68,7 +67,7 @@ def run(args) -> int:
                 mode = "step"
         ds = DatasetWriter.open(args.dataset, env, task_name)
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
-        make = NavSession if args.task == "nav" else Session
+        make = NavSession if nav else Session
         session = make(env, sup, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed, max_steps=args.max_steps)
         try:
             for _ in range(args.episodes):

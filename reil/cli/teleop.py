@@ -7,16 +7,15 @@ checkpointed after each episode, and running the same command again resumes both
 
 Navigation learns with the sequence learner between episodes (`reil.teleop.nav`): the window
 shows "training..." and keeps drawing while it trains; the sizes below default to small CPU
-ones (`reil.teleop.nav.CPU_SETTINGS`) and are fixed by the run directory once created.
+ones (`--preset cpu`, `reil.protocols.nav.PRESETS`; `--set` takes any other navigation setting)
+and are fixed by the run directory once created.
 """
 from __future__ import annotations
 
 import argparse
 
-from reil.cli.common import parse_overrides, user_errors
-from reil.cli.main import UserError
+from reil.errors import UserError, parse_overrides, user_errors
 
-NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
 CARTPOLE_HZ, NAV_HZ = 50.0, 2.0
 
 
@@ -26,13 +25,14 @@ def add_parser(sub) -> None:
     p = sub.add_parser("teleop", help="supervise the agent yourself (keyboard or gamepad)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("env", choices=["cartpole", "nav"])
-    p.add_argument("--task", choices=sorted(NAV_ENVS), default="oa", help="navigation task")
+    p.add_argument("--task", choices=("oa", "th"), default="oa", help="navigation task")
     p.add_argument("--dataset", default=None, help="Minari dataset id or path (default reil/ENV-teleop-v0); appended")
     p.add_argument("--run-dir", default=None, help="learner run directory (default runs/teleop-ENV-ALGO-sSEED; "
                                                    "an existing one is resumed)")
     p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field (navigation: any NavSettings or ReILConfig field)")
     p.add_argument("--train", choices=["background", "step"], default="background",
                    help="learner updates in a background thread, or U/S updates inside every step")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
@@ -43,45 +43,21 @@ def add_parser(sub) -> None:
 
 
 def add_nav_learner_args(p) -> None:
-    """The navigation learner's sizes (`reil teleop nav`, `reil record nav`)."""
-    from reil.interaction.nav_online import NavSettings
-    from reil.teleop.nav import CPU_SETTINGS, MEMORY_CAPACITY, TEACHABLE_DEMOS
+    """The navigation learner's options of `reil teleop nav` and `reil record nav` (default: the
+    CPU preset) and the sequence memory's capacity; their `--set` serves both families."""
+    from reil.protocols.nav import MEMORY_CAPACITY, TEACHABLE_DEMOS, add_nav_options
 
-    g = p.add_argument_group("navigation learner (a new run directory; a resumed one keeps its own)")
-    g.add_argument("--latent", type=int, default=CPU_SETTINGS["latent"])
-    g.add_argument("--tc-length", type=int, default=CPU_SETTINGS["tc_length"])
-    g.add_argument("--tc-filters", type=int, default=CPU_SETTINGS["tc_filters"])
-    g.add_argument("--critic-hidden", type=int, default=CPU_SETTINGS["critic_hidden"])
-    g.add_argument("--batch-size", type=int, default=CPU_SETTINGS["batch_size"], help="sequences per minibatch (the paper's: 32)")
-    g.add_argument("--epochs-per-episode", type=int, default=None, help="default: the paper's 10")
-    g.add_argument("--demo", choices=TEACHABLE_DEMOS, default=NavSettings.demo,
-                   help="demonstration that conditions each episode")
-    g.add_argument("--memory", type=int, default=MEMORY_CAPACITY, help="sequence memory capacity (a ring)")
+    add_nav_options(p, preset="cpu", demos=TEACHABLE_DEMOS)
+    p.add_argument("--memory", type=int, default=MEMORY_CAPACITY, help="navigation: sequence memory capacity (a ring)")
 
 
-def nav_settings(args):
-    from reil.interaction.nav_online import NavSettings
-    from reil.teleop.nav import CPU_SETTINGS
+def open_nav_learner(kind: str, task: str, args):
+    """The run directory of `runs/KIND-nav-TASK-ALGO-sSEED` (or `--run-dir`): continued, or new."""
+    from reil.protocols.nav import nav_settings, open_session_run
 
-    for name in ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode", "memory"):
-        v, lo = getattr(args, name), 0 if name == "epochs_per_episode" else 1
-        if v is not None and v < lo:
-            raise UserError(f"--{name.replace('_', '-')} must be >= {lo}, got {v}")
-    return NavSettings(**{**CPU_SETTINGS, "latent": args.latent, "tc_length": args.tc_length,
-                          "tc_filters": args.tc_filters, "critic_hidden": args.critic_hidden,
-                          "batch_size": args.batch_size, "epochs_per_episode": args.epochs_per_episode,
-                          "demo": args.demo})
-
-
-def open_nav_learner(kind: str, args):
-    """`(rd, resumed)` of `runs/KIND-nav-TASK-ALGO-sSEED` (or `--run-dir`)."""
-    from reil.teleop.nav import open_nav_run
-
-    if args.set:
-        raise UserError("--set is not available for navigation; use the learner size options")
-    task = f"nav-{args.task if kind == 'teleop' else args.nav_task}"
-    run_dir = args.run_dir or f"runs/{kind}-{task}-{args.algo}-s{args.seed}"
-    rd, resumed = open_nav_run(task, args.algo, args.seed, run_dir, nav_settings(args), args.memory)
+    name = f"nav-{task}"
+    run_dir = args.run_dir or f"runs/{kind}-{name}-{args.algo}-s{args.seed}"
+    rd, resumed = open_session_run(name, args.algo, args.seed, run_dir, nav_settings(args), kind, args.memory)
     print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
     return rd
 
@@ -91,6 +67,7 @@ def run(args) -> int:
 
     import reil  # noqa: F401
     from reil.data.dataset import DatasetWriter
+    from reil.protocols.nav import NAV_ENVS
     from reil.supervisors.human import CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor, KeyboardTeleop
     from reil.teleop.nav import NavSession
     from reil.teleop.session import Session, open_run
@@ -121,7 +98,7 @@ def run(args) -> int:
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
         rd, mode = None, "none"
         if nav:
-            rd = open_nav_learner("teleop", args)
+            rd = open_nav_learner("teleop", args.task, args)
         else:
             rd, resumed = open_run("cartpole", args.algo, args.seed,
                                    args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", parse_overrides(args.set))

@@ -1,8 +1,8 @@
 """`reil train TASK --algo ALGO --seed N` (online, simulated supervisor), `reil train --resume RUN_DIR`.
 
-Flat-vector tasks only (CartPole). The navigation tasks (image observations, the sequence
-learner, an episode-based protocol) are refused with a pointer to `reil bench nav`, which runs
-`reil.interaction.nav_online.run_online` and writes their results."""
+CartPole runs `reil.interaction.train`; the navigation tasks (`reil train nav-oa|nav-th`: image
+observations, the sequence learner, an episode-based protocol) run `reil.protocols.nav.run_online`
+(`_train_nav`), into the same run directory layout."""
 from __future__ import annotations
 
 import argparse
@@ -17,8 +17,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("train", help="train an agent online with a simulated supervisor",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    flat = [n for n, t in TASKS.items() if t.family != "nav"]
-    p.add_argument("task", nargs="?", help=f"task: {', '.join(flat)} (navigation tasks: `reil bench nav`)")
+    p.add_argument("task", nargs="?", help=f"task: {', '.join(TASKS)}")
     p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-dir", default=None, help="where to write the run (default runs/TASK-ALGO-sSEED-TIME)")
@@ -40,18 +39,88 @@ def add_parser(sub) -> None:
                           "recorded expert lies now (its SHA-256 must match)")
     from reil.cli.offline import add_offline_args
 
-    add_offline_args(p)  # --epochs and the navigation learner sizes, for navigation datasets
+    add_offline_args(p)  # --epochs and --memory, for navigation datasets
+    _add_nav_args(p)
     p.set_defaults(handler=run)
 
 
-def _refuse_navigation(task_name: str) -> None:
-    from reil.tasks import get_task
+def _add_nav_args(p) -> None:
+    """The navigation learner's options (`reil train nav-oa|nav-th`, `reil train --offline` on a
+    navigation dataset); `--set` takes any other navigation setting there."""
+    from reil.protocols.nav import add_nav_options
 
-    task = get_task(task_name)
-    if task.family == "nav":
-        short = task_name.removeprefix("nav-")
-        raise UserError(f"{task_name} is a navigation task and `reil train` runs flat-vector tasks only; "
-                        f"use `reil bench nav --task {short} --mode online`")
+    add_nav_options(p, preset="paper", preset_help="paper; --offline on a navigation dataset: cpu")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="navigation: online episodes of the run (default: the task's, SPEC 4's 100)")
+
+
+def _train_nav(args) -> int | None:
+    """`reil train nav-oa|nav-th` (online, the simulated supervisor; `reil.protocols.nav.run_online`)
+    and `reil train --resume` of such a run; None for every other task."""
+    from pathlib import Path
+
+    from reil.data.rundir import RunDir
+    from reil.errors import UserError, user_errors
+    from reil.protocols.nav import given_nav_options, nav_settings
+    from reil.tasks import TASKS
+
+    if args.offline:
+        return None
+    with user_errors():
+        if args.resume:
+            if not (Path(args.resume) / "run.json").is_file():
+                return None  # not a run directory: `run` says so
+            rd = RunDir.open(args.resume)
+            if "nav" not in rd.run and not str(rd.run.get("task", "")).startswith("nav-"):
+                return None
+        elif args.task not in TASKS or TASKS[args.task].family != "nav":
+            if args.episodes is not None or given_nav_options(args):
+                raise UserError(f"--episodes and {', '.join(given_nav_options(args)) or 'the navigation options'} "
+                                "are for navigation tasks (nav-oa, nav-th)")
+            return None
+        from reil.interaction.online import TrainingDiverged
+        from reil.interaction.train import default_run_dir
+        from reil.protocols.nav import NavSettings, parse_tasks, run_online
+
+        foreign = [f for f, v in (("--d-good", args.d_good), ("--handback", args.handback), ("--expert", args.expert),
+                                  ("--budget", args.budget)) if v is not None]
+        if foreign:
+            raise UserError(f"{', '.join(foreign)}: CartPole options; a navigation run counts --episodes")
+        if args.resume:
+            if args.task:
+                raise UserError("give either TASK or --resume RUN_DIR, not both")
+            nav = rd.run.get("nav") or {}
+            if nav.get("protocol") != "online":
+                raise UserError(f"{rd.path} is not an online navigation run (made by "
+                                f"{nav.get('protocol', 'an earlier reil')!r}); `reil teleop nav` / `reil record` "
+                                "continue theirs with --run-dir")
+            if args.set or args.episodes is not None or given_nav_options(args):
+                raise UserError("a resumed run keeps the settings and episode count in its run.json")
+            algo, seed, tasks, n = rd.run["algo"], int(rd.run["seed"]), nav["tasks"], int(nav["episodes"])
+            settings, path = NavSettings.from_dict(nav["settings"]), rd.path
+        else:
+            algo, seed, tasks = args.algo, args.seed, parse_tasks(args.task)
+            n = TASKS[args.task].max_episodes if args.episodes is None else args.episodes
+            if n < 1:
+                raise UserError(f"--episodes must be >= 1, got {n}")
+            settings = nav_settings(args)
+            path = args.run_dir or default_run_dir(args.task, algo, seed)
+        print(f"run directory: {path}")
+
+        def shown(run) -> None:
+            if not args.no_progress:
+                r = run.episodes[-1]
+                print(f"episode {r['episode']}: {r['episode_length']:.0f} steps, {r['supervised_steps']:.0f} supervised, "
+                      f"{'success' if r['success'] else r['failure'] or 'time limit'}", flush=True)
+        try:
+            run = run_online(algo, tasks, n, seed, settings, run_dir=path, progress=shown)
+        except TrainingDiverged as e:
+            raise UserError(str(e)) from None
+    s = run.summary()
+    print(f"{s['task']} {s['algo']} seed {s['seed']}: {s['successes']} of {s['episodes']} episodes successful | "
+          f"supervised steps {s['supervised_steps']} | environment steps {s['env_steps']} | "
+          f"wall time {s['wall_time_s']:.1f} s")
+    return 0
 
 
 def _say_if_not_spec_supervisor(record: dict | None) -> None:
@@ -70,6 +139,9 @@ def run(args) -> int:
     from reil.data.rundir import RunDir
     from reil.interaction.train import TrainingDiverged, new_run, train
 
+    navigation = _train_nav(args)
+    if navigation is not None:
+        return navigation
     if args.offline:
         from reil.cli.offline import run_offline
 
@@ -82,18 +154,21 @@ def run(args) -> int:
                 raise UserError("a resumed run keeps the supervisor rule in its run.json; "
                                 "--d-good and --handback are for new runs")
             rd = RunDir.open(args.resume)
-            _refuse_navigation(rd.run["task"])
         else:
             if not args.task:
                 raise UserError("a TASK is required (e.g. `reil train cartpole`), or --resume RUN_DIR")
-            _refuse_navigation(args.task)
             rule = {k: v for k, v in (("d_good", args.d_good), ("handback", args.handback)) if v is not None}
             rd = new_run(args.task, args.algo, args.seed, args.run_dir, parse_overrides(args.set), args.budget,
                          supervisor=rule or None, expert=args.expert)
         print(f"run directory: {rd.path}")
         _say_if_not_spec_supervisor(rd.run.get("supervisor"))
         try:
-            s = train(rd, progress=not args.no_progress, expert=args.expert)
+            if rd.run["task"] == "cartpole":  # the JAX engine of `reil bench cartpole`, one seed
+                from reil.protocols.cartpole import train_run
+
+                s = train_run(rd, progress=not args.no_progress, expert=args.expert)
+            else:  # any other registered task: the Python interaction loop
+                s = train(rd, progress=not args.no_progress, expert=args.expert)
         except TrainingDiverged as e:
             raise UserError(str(e)) from None
     status = "success" if s["success"] else ("no success within the budget" if s["finished"] else "stopped")

@@ -2,6 +2,7 @@
 import gymnasium as gym
 
 from reil.envs.cartpole import MAX_EPISODE_STEPS as _CARTPOLE_STEPS
+from reil.envs.nav import register_nav as _register_nav
 
 
 def _register(env_id: str, entry_point: str, **kw) -> None:
@@ -10,10 +11,5 @@ def _register(env_id: str, entry_point: str, **kw) -> None:
 
 
 _register("reil/ContinuousCartPole-v0", "reil.envs.cartpole:ContinuousCartPoleEnv", max_episode_steps=_CARTPOLE_STEPS)
-
-try:  # the simulated robot (MuJoCo); registered where its module is present
-    from reil.envs.nav import register_nav as _register_nav
-except ImportError:  # pragma: no cover - the nav package is optional at import time
-    _register_nav = None
-if _register_nav is not None:
-    _register_nav()
+# the simulated robot: MuJoCo is a hard dependency, so a failing import here is an error to see
+_register_nav()

@@ -101,6 +101,24 @@ class ContinuousCartPoleEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from reil.envs.cartpole_render import draw_cartpole
-
         return draw_cartpole(self.state if self.state is not None else np.zeros(4, np.float32))
+
+
+def draw_cartpole(state, width: int = 400, height: int = 240) -> np.ndarray:
+    """The cart-pole at `state` as an RGB image, drawn with NumPy (rgb_array rendering, and the
+    teleop window's scene, without a display)."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    scale = width / (2 * X_FAIL * 1.2)
+    ground = int(height * 0.7)
+    img[ground:ground + 2, :] = 80
+    cx = int(width / 2 + float(state[0]) * scale)
+    cw, ch = 40, 20
+    img[max(ground - ch, 0):ground, max(cx - cw // 2, 0):max(min(cx + cw // 2, width), 0)] = (40, 40, 40)
+    theta = float(state[2])
+    pole_len = 2 * HALF_LENGTH * scale
+    for s in np.linspace(0.0, 1.0, int(pole_len)):
+        px = int(cx + s * pole_len * np.sin(theta))
+        py = int(ground - ch - s * pole_len * np.cos(theta))
+        if 0 <= py < height:
+            img[py, max(px - 3, 0):min(px + 3, width)] = (200, 120, 60)
+    return img

@@ -56,3 +56,46 @@ def learner_key(seed: int) -> jax.Array:
 def train_key(seed: int, env_step: int) -> jax.Array:
     """The key of the learner updates that follow global environment step `env_step` (0-based)."""
     return jax.random.fold_in(jax.random.PRNGKey(seed), env_step)
+
+
+# ---------------------------------------------------------------------- named streams
+# Resets beside the training episodes' (`episode_seed(seed, e)`) come from the same function at
+# an index offset, one offset per stream, so that no two streams of one seed meet in a run of
+# fewer than a million episodes.
+DEMO_EPISODE_OFFSET = 1_000_000
+"""Whole-task supervisor demonstrations (the CartPole `-pretrained` phase's
+`reil.interaction.train.PRETRAIN_EPISODE_OFFSET`; navigation's "expert" demonstrations and
+offline BC data)."""
+EVAL_EPISODE_OFFSET = 2_000_000
+"""Evaluation episodes (`reil eval`, the navigation offline rows)."""
+QUEUE_EPISODE_OFFSET = 3_000_000
+"""The tasks of `reil run --tasks` (`reil.protocols.nav.run_task_queue`)."""
+EPOCHS_STREAM = 0x7E90C
+"""`epochs_key`'s stream: beside `train_key(seed, g)`, which folds in environment steps."""
+OFFLINE_STREAM = 0x0FF
+"""`offline_key`'s stream (`reil train --offline`, navigation offline training)."""
+
+
+def demo_episode_seed(seed: int, index: int) -> int:
+    """The reset of whole-task demonstration `index` of run seed `seed`."""
+    return episode_seed(seed, DEMO_EPISODE_OFFSET + index)
+
+
+def eval_episode_seed(seed: int, index: int) -> int:
+    """The reset of evaluation episode `index` under evaluation seed `seed`."""
+    return episode_seed(seed, EVAL_EPISODE_OFFSET + index)
+
+
+def queue_episode_seed(seed: int, index: int) -> int:
+    """The reset of the `index`-th task of a task queue."""
+    return episode_seed(seed, QUEUE_EPISODE_OFFSET + index)
+
+
+def epochs_key(seed: int, episode: int) -> jax.Array:
+    """The key of the between-episode epochs after episode `episode` (navigation, SPEC 4)."""
+    return jax.random.fold_in(jax.random.fold_in(learner_key(seed), EPOCHS_STREAM), episode)
+
+
+def offline_key(seed: int) -> jax.Array:
+    """The key of a run's offline updates (fold in the update or chunk index)."""
+    return jax.random.fold_in(learner_key(seed), OFFLINE_STREAM)

@@ -4,9 +4,13 @@ A run is a loop over episodes of `reil.interaction.loop.run_episode` with an `On
 storing every step and running U/S updates; after each episode one metrics row, TensorBoard
 scalars and an atomic checkpoint. All randomness derives from `(seed, episode, step)`
 (`reil.interaction.seeding`), so resuming from the checkpoint continues exactly.
+
+The same functions serve a registered task (`new_run` + `train`) and an env object of the
+Python API (`new_env_run` + `open_learner` + `run_online`, driven by `reil.api.ReIL`).
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -16,6 +20,7 @@ import numpy as np
 import reil  # noqa: F401  (registers environments)
 from reil.algorithms.config import ReILConfig, make_config
 from reil.algorithms.reil import Learner
+from reil.data.atomic import atomic_write
 from reil.data.buffer import ReplayBuffer
 from reil.data.rundir import RunDir
 from reil.interaction.loop import run_episode
@@ -23,7 +28,7 @@ from reil.interaction.online import OnlineLearner, TrainingDiverged
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.metrics.episode import agent_segment_lengths, cartpole_success
 from reil.supervisors.base import AlwaysInControl, Supervisor
-from reil.tasks import Task, get_task
+from reil.tasks import TASKS, get_task
 
 PRETRAIN_EPISODE_OFFSET = 1_000_000  # seeds of demonstration episodes never meet IIL episodes'
 
@@ -41,7 +46,7 @@ def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = N
     arguments; default SPEC 3's) and the expert's checkpoint path and SHA-256 (default the
     shipped one), so that `train` and a resume use that supervisor and no other."""
     task = get_task(task_name)
-    config = make_config(algo, task.family, **(overrides or {}))
+    config = make_config(algo, task.family, **task.config_kwargs(), **(overrides or {}))
     budget = task.budget if budget is None else int(budget)
     if budget < 1:
         raise ValueError(f"budget must be >= 1 environment step, got {budget}")
@@ -55,6 +60,51 @@ def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = N
         raise ValueError(f"{task_name}: only CartPole runs take another supervisor rule or expert")
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
     return RunDir.create(path, run)
+
+
+def check_env(env) -> None:
+    """The learner's envs: a Box action space with finite bounds (the actor squashes into them)
+    and a flat Box observation space. Anything else is one ValueError line."""
+    act, obs = env.action_space, env.observation_space
+    if not isinstance(act, gym.spaces.Box):
+        raise ValueError(f"ReIL needs a continuous (Box) action space, got {act}")
+    if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
+        raise ValueError(f"ReIL needs finite action bounds (the actor is squashed into them), got {act}")
+    if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+        raise ValueError(f"ReIL needs a flat Box observation space, got {obs} "
+                         "(gymnasium.wrappers.FlattenObservation flattens one)")
+
+
+def env_record(env) -> dict:
+    """What run.json keeps of an env object: its id and spaces, so a resume can check that it
+    is given the same env and `reil.load_policy` can rebuild the actor without one."""
+    spec = getattr(env, "spec", None)
+    space = env.action_space
+    return {"id": getattr(spec, "id", None), "obs_dim": int(np.prod(env.observation_space.shape)),
+            "action_shape": [int(n) for n in space.shape],
+            "low": [float(x) for x in np.ravel(space.low)], "high": [float(x) for x in np.ravel(space.high)]}
+
+
+def new_env_run(env, config: ReILConfig, *, name: str, seed: int, run_dir: str | Path | None = None,
+                success_len: int | None = None) -> RunDir:
+    """`new_run` for an env object (`reil.ReIL`): validate, then create the run directory. Its
+    run.json has no budget until the first `learn`; `env` records the spaces instead of a task."""
+    check_env(env)
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if success_len is not None and int(success_len) < 1:
+        raise ValueError(f"success_len must be >= 1 step, got {success_len}")
+    run = {"task": name, "algo": config.algo, "seed": int(seed), "budget": 0, "config": config.to_dict(),
+           "reil_version": reil.__version__, "env": env_record(env), "success_len": success_len}
+    path = Path(run_dir) if run_dir is not None else default_run_dir(name.replace("/", "-"), config.algo, seed)
+    return RunDir.create(path, run)
+
+
+def set_budget(rd: RunDir, budget: int) -> None:
+    """Record a new environment-step budget in run.json (a `learn` that goes further)."""
+    run = rd.run
+    run["budget"] = int(budget)
+    atomic_write(rd.path / "run.json", json.dumps(run, indent=2, sort_keys=True).encode())
 
 
 def make_learner(config: ReILConfig, env) -> Learner:
@@ -124,14 +174,38 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
     Returns the summary dict (also written to `summary.json` when the run is over).
     """
     run = rd.run
-    task: Task = get_task(run["task"])
-    config = ReILConfig.from_dict(run["config"])
-    seed, budget = int(run["seed"]), int(run["budget"])
-    env = gym.make(task.env_id)
-    if supervisor is None:
-        supervisor = (task.supervisor_from_record(run.get("supervisor"), expert)
-                      if task.supervisor_from_record is not None else task.make_supervisor())
-    online, counters = open_learner(rd, env)
+    if "env" in run and run["task"] not in TASKS:
+        raise ValueError(f"{rd.path} was made by reil.ReIL with an env object and no registered task; "
+                         "continue it with reil.ReIL.resume(run_dir, env, supervisor)")
+    task = get_task(run["task"])
+    env = task.make_env()
+    try:
+        if task.family != "nav":  # navigation envs (images) reach the sequence learner, not this one
+            check_env(env)
+        if supervisor is None:
+            supervisor = (task.supervisor_from_record(run.get("supervisor"), expert)
+                          if task.supervisor_from_record is not None else task.make_supervisor())
+        online, counters = open_learner(rd, env)
+        return run_online(rd, env, supervisor, online, counters, budget=int(run["budget"]),
+                          success_len=task.success_len, max_episodes=task.max_episodes, progress=progress,
+                          stop_after_episodes=stop_after_episodes)
+    finally:
+        env.close()
+
+
+def run_online(rd: RunDir, env, supervisor: Supervisor, online: OnlineLearner, counters: dict, *, budget: int,
+               success_len: int | None = None, max_episodes: int | None = None, progress: bool = True,
+               stop_after_episodes: int | None = None) -> dict:
+    """The episodes of a run, from `counters` on, until success (`success_len` consecutive agent
+    steps), `budget` environment steps in all, `max_episodes`, or `stop_after_episodes`.
+    `online` and `counters` (from `open_learner`) are updated in place, so a caller that keeps
+    them continues without reloading the checkpoint. The env is the caller's to close.
+
+    Returns the summary dict (also written to `summary.json` when the run is over).
+    """
+    run = rd.run
+    config = online.learner.config
+    seed = int(run["seed"])
     t_start = time.perf_counter() - counters["wall_time_s"]
 
     if counters["env_steps"] == 0 and config.pretrain_demo_steps > 0:
@@ -142,7 +216,7 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
     bar = _Progress(budget, enabled=progress, initial=counters["env_steps"])
     noise = StepNoise(seed, online.learner.act_dim, start=counters["env_steps"])
     try:
-        while not _finished(counters, task, budget):
+        while not _finished(counters, budget, max_episodes):
             if stop_after_episodes is not None and counters["episodes"] >= stop_after_episodes:
                 break
             ep_index = counters["episodes"]
@@ -158,25 +232,24 @@ def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None 
                     f"(after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}") from None
             end_episode(rd, online, counters, index=ep_index, f_demo=ep.f_demo,
                         terminated=bool(ep.steps and ep.steps[-1].terminated), cut=ep.cut,
-                        success_len=task.success_len, wall_time_s=time.perf_counter() - t_start)
+                        success_len=success_len, wall_time_s=time.perf_counter() - t_start)
             bar.episode_done(counters)
     finally:
         bar.close()
         rd.close()
-        env.close()
     summary = {"task": run["task"], "algo": run["algo"], "seed": seed, "success": counters["success"],
                "supervised_steps": counters["supervised_steps"], "env_steps": counters["env_steps"],
                "episodes": counters["episodes"], "wall_time_s": round(counters["wall_time_s"], 3),
-               "finished": _finished(counters, task, budget)}
+               "finished": _finished(counters, budget, max_episodes)}
     if summary["finished"]:
         rd.write_summary(summary)
     return summary
 
 
-def _finished(counters: dict, task: Task, budget: int) -> bool:
+def _finished(counters: dict, budget: int, max_episodes: int | None = None) -> bool:
     if counters["success"] or counters["env_steps"] >= budget:
         return True
-    return task.max_episodes is not None and counters["episodes"] >= task.max_episodes
+    return max_episodes is not None and counters["episodes"] >= max_episodes
 
 
 def _pretrain(env, online: OnlineLearner, supervisor: Supervisor, config: ReILConfig, seed: int, counters: dict):

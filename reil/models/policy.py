@@ -49,3 +49,42 @@ def load_policy(path: str | Path):
         raise ValueError(f"corrupt policy checkpoint {path}: {e}") from None
     actor = actor_from_meta(meta)
     return params, meta, jax.jit(actor.apply)
+
+
+class Policy:
+    """A deterministic acting policy, `policy(obs) -> action`: NumPy in, NumPy out, one
+    observation or a batch of them (a leading axis). It also has the loop's `reset`/`act`, so
+    `reil.interaction.loop.run_episode` and a robot's adapter can run it as the agent."""
+
+    def __init__(self, actor: Actor, params, obs_dim: int, action_shape: tuple[int, ...] | None = None,
+                 meta: dict | None = None):
+        self.actor, self.params, self.obs_dim = actor, params, int(obs_dim)
+        self.action_shape = tuple(action_shape) if action_shape is not None else (int(actor.act_dim),)
+        self.meta = dict(meta or {})
+        self._apply = jax.jit(actor.apply)
+
+    @property
+    def low(self) -> np.ndarray:
+        return self._bound(self.actor.low)
+
+    @property
+    def high(self) -> np.ndarray:
+        return self._bound(self.actor.high)
+
+    def _bound(self, b) -> np.ndarray:
+        return np.broadcast_to(np.asarray(b, np.float32), (self.actor.act_dim,)).reshape(self.action_shape)
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, np.float32)
+        batched = x.ndim == 2
+        if x.shape[-1:] != (self.obs_dim,) or x.ndim > 2:
+            raise ValueError(f"policy expects observations of shape ({self.obs_dim},) or (N, {self.obs_dim}), "
+                             f"got {x.shape}")
+        a = np.asarray(self._apply(self.params, x if batched else x[None]))
+        return a.reshape((a.shape[0], *self.action_shape)) if batched else a[0].reshape(self.action_shape)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return self(obs)

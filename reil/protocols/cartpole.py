@@ -119,12 +119,12 @@ class Protocol:
     `AlwaysInControl` in the Python loop) and the learner does not update."""
     seed_group: int = 0
     """Seeds vmapped together; a chunk runs its groups one after the other (`lax.map`), 0: all
-    in one group. Cache blocking: the update of 20 seeds at once streams every seed's
-    parameters, moments and targets (about 0.6 MB each) through every kernel, which overflows a
-    core's L2; a group's fit. A group whose runs are all over skips its updates. The maths per
-    seed is the same, but XLA compiles a batch of 2 and one of 20 into kernels that round some
-    float32 results differently, so over hundreds of steps a run can take another course
-    (measured: 17 of 20 runs identical over 500 steps, 20 seeds, groups of 2 against none)."""
+    in one group. The maths per seed is the same, but XLA compiles a batch of 2 and one of 20
+    into kernels that round some float32 results differently, so over hundreds of steps a run
+    can take another course (measured: 17 of 20 runs identical over 500 steps, 20 seeds, groups
+    of 2 against none). Groups of 1 compute every seed with the kernels of a one-seed run, so a
+    run in a batch is the run alone (`reil bench cartpole`'s default, `tests/test_runs.py`).
+    A group whose runs are all over skips its updates."""
 
     @property
     def config(self):
@@ -247,6 +247,8 @@ def seed_step(p: Protocol, run: RunState, g, live, noise, reset_states, base_key
         state = jax.tree.map(lambda a, b: jnp.where(active, a, b), trained, state)
         if p.shared_step:
             state = state._replace(step=trained.step)
+    # a finished run's updates are computed and dropped (or skipped, in a seed group of finished runs)
+    metrics = {k: jnp.where(active, v, 0.0) for k, v in metrics.items()}
     return RunState(state, buffer, env), log._replace(metrics=metrics)
 
 
@@ -299,10 +301,12 @@ def run_chunk(p: Protocol, run: RunState, gs, noise, reset_states, base_keys, ex
 
 
 def group_size(n: int, seed_group: int) -> int:
-    """The seeds per group for a batch of `n`: the largest divisor of `n` between 2 and
-    `seed_group`, else all `n` (no group of one: XLA computes a batch of one another way)."""
+    """The seeds per group for a batch of `n`: 1 for `seed_group == 1` (every seed computed as
+    it is alone), else the largest divisor of `n` between 2 and `seed_group`, else all `n`."""
     if seed_group <= 0 or seed_group >= n:
         return n
+    if seed_group == 1:
+        return 1
     return max([d for d in range(2, seed_group + 1) if n % d == 0], default=n)
 
 

@@ -6,10 +6,13 @@ The interaction loop (`reil.interaction.loop`) asks, once per step and in this o
 `label(obs)` for the desired action on agent steps (may be None), and `task_done(obs)` for the
 supervisor's task-end signal `f_s`. The swap of the agent's action for the supervisor's
 happens in the loop, in one place (LeRobot's intervention step).
+
+`Supervisor.from_functions(act, takes_over, hands_back=None, ...)` builds one from plain
+functions of the observation, for scripted controllers.
 """
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -39,6 +42,60 @@ class Supervisor:
     def close(self) -> None:
         """Release devices."""
 
+    @staticmethod
+    def from_functions(act: Callable[[Any], Any], takes_over: Callable[[Any], bool],
+                       hands_back: Callable[[Any], bool] | None = None, label: Callable[[Any], Any] | None = None,
+                       task_done: Callable[[Any], bool] | None = None) -> "FunctionSupervisor":
+        """A supervisor from functions of the observation (see `FunctionSupervisor`)."""
+        return FunctionSupervisor(act, takes_over, hands_back, label, task_done)
+
+
+class FunctionSupervisor(Supervisor):
+    """A supervisor made of functions of the observation.
+
+    While the agent drives, the supervisor takes over at the first step where
+    `takes_over(obs)` is true; it then drives (`act(obs)`) until `hands_back(obs)` is true, and
+    the agent drives from that step on. Without `hands_back` it drives exactly while
+    `takes_over(obs)` holds; give `hands_back` for hysteresis (take over at an outer boundary,
+    hand back well inside it), or the agent is handed a state it is about to lose again. Each
+    episode starts with the agent driving, unless `takes_over` holds at the reset state.
+    `label(obs)`: the action the supervisor would take on agent steps (only for the
+    action-error metric; default none). `task_done(obs)`: the supervisor's task-end signal.
+    """
+
+    def __init__(self, act, takes_over, hands_back=None, label=None, task_done=None):
+        for name, fn in (("act", act), ("takes_over", takes_over), ("hands_back", hands_back),
+                         ("label", label), ("task_done", task_done)):
+            if fn is not None and not callable(fn):
+                raise ValueError(f"Supervisor.from_functions: {name} must be a function of the observation, "
+                                 f"got {type(fn).__name__}")
+        if act is None or takes_over is None:
+            raise ValueError("Supervisor.from_functions needs act(obs) and takes_over(obs)")
+        self._act, self._takes_over, self._hands_back = act, takes_over, hands_back
+        self._label, self._task_done = label, task_done
+        self.in_control = False
+
+    def reset(self, obs, info=None):
+        self.in_control = False
+
+    def wants_control(self, obs, info=None):
+        if not self.in_control:
+            self.in_control = bool(self._takes_over(obs))
+        elif self._hands_back is not None:
+            self.in_control = not bool(self._hands_back(obs))
+        else:
+            self.in_control = bool(self._takes_over(obs))
+        return self.in_control
+
+    def act(self, obs, info=None):
+        return np.asarray(self._act(obs), np.float32)
+
+    def label(self, obs, info=None):
+        return None if self._label is None else np.asarray(self._label(obs), np.float32)
+
+    def task_done(self, obs, info=None):
+        return False if self._task_done is None else bool(self._task_done(obs))
+
 
 class AlwaysInControl(Supervisor):
     """`inner` demonstrating the whole task: it drives every step (BC pre-training data,
@@ -61,3 +118,10 @@ class AlwaysInControl(Supervisor):
 
     def task_done(self, obs, info=None):
         return self.inner.task_done(obs, info)
+
+
+class NoSupervisor(Supervisor):
+    """Nobody watches: the agent drives every step (expert training, evaluation)."""
+
+    def wants_control(self, obs, info=None):
+        return False

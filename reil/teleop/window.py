@@ -216,7 +216,7 @@ NAV_SCENE = (640, 320)
 
 
 def cartpole_scene(obs, env) -> np.ndarray:
-    from reil.envs.cartpole_render import draw_cartpole
+    from reil.envs.cartpole import draw_cartpole
 
     return draw_cartpole(np.asarray(obs), *CARTPOLE_SCENE)
 

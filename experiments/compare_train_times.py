@@ -5,7 +5,7 @@ both see the same machine load. Reads each run directory's `metrics.jsonl` (`row
 the between-episode updates, compiles included) and prints one JSON object: totals over the
 episodes both runs have finished, and per block of `--block` episodes.
 
-    python scripts/compare_train_times.py /work/nav-runs/th-reil/runs/reil-s0 \\
+    python experiments/compare_train_times.py /work/nav-runs/th-reil/runs/reil-s0 \\
         /work/nav-runs/th-reil-lb8/runs/reil-s0
 
 A run still in progress is compared over the episodes it has finished.

@@ -2,7 +2,7 @@
 """Merge several `reil bench cartpole --out DIR` folders (e.g. one per algorithm, run one after
 the other) into one results.json / table.md / figure, as if they had been one invocation.
 
-    python scripts/merge_cartpole_results.py OUT DIR1 DIR2 ...
+    python experiments/merge_cartpole_results.py OUT DIR1 DIR2 ...
 """
 import json
 import sys

@@ -3,7 +3,7 @@
 evaluation with the supervisor watching: how far a small MimeticSNAIL gets in a few hundred
 updates on a CPU. Prints one JSON line per training length.
 
-    python scripts/nav_offline_bc_probe.py --task oa --demos 16 --epochs 0,25,100
+    python experiments/nav_offline_bc_probe.py --task oa --demos 16 --epochs 0,25,100
 
 Each line: updates, training wall time, and over `--eval` episodes the SPEC 4 metrics
 (episode length, supervised steps, action error), successes, and the mean agent-proposed
@@ -18,14 +18,14 @@ import time
 import jax
 import numpy as np
 
-from reil.interaction.nav_online import NavSettings, expert_memory, train_offline
-from reil.interaction.nav_online import evaluate as nav_evaluate
+from reil.protocols.nav import NavSettings, expert_memory, train_offline
+from reil.protocols.nav import evaluate as nav_evaluate
 
 SMALL = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1, demo="none")
 
 
 def evaluate(learner, state, task: str, n: int, settings: NavSettings) -> dict:
-    """`nav_online.evaluate` (supervisor watching, seeds unlike the data's), summarised, plus
+    """`reil.protocols.nav.evaluate` (supervisor watching, seeds unlike the data's), summarised, plus
     the agent-proposed actions and the supervisor's labels on agent steps."""
     agent_a, labels = [], []
 

@@ -11,7 +11,7 @@ settings (`AUTHORS_CODE`'s four fields), nobody ever taking over (an infinite `D
 a run ends at its first 3000-step episode (the protocol's success); each run's actor at that
 point is saved as an expert checkpoint and put through `reil expert check`'s measurements.
 
-    python scripts/train_authors_expert.py --seeds 0,1,2,3 --budget 3000000 --out DIR
+    python experiments/train_authors_expert.py --seeds 0,1,2,3 --budget 3000000 --out DIR
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     from reil.models.mlp import Actor
     from reil.models.policy import actor_meta, save_policy
     from reil.supervisors.cartpole import DGood
-    from reil.supervisors.train_expert import expert_report
+    from reil.experts.train_expert import expert_report
 
     seeds = [int(s) for s in args.seeds.split(",")]
     overrides = {**AUTHORS_EXPERT, **AUTHORS_CODE}
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
                "episodes": run["episodes"], "last_10_lengths": lengths[-10:], **expert_report(act_fn, actor)}
         path = out / f"authors-recipe-s{run['seed']}.msgpack"
         save_policy(path, actor, actor_meta(net, trained_with={
-            "command": "python scripts/train_authors_expert.py " + " ".join(argv or sys.argv[1:]),
+            "command": "python experiments/train_authors_expert.py " + " ".join(argv or sys.argv[1:]),
             "recipe": "the authors' train_expert.py: reil-only-rl, PAPER_HPARAMS['cartpole'] with "
                       + json.dumps(overrides, sort_keys=True), **row}))
         row["checkpoint"] = str(path)

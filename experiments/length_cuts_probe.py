@@ -5,7 +5,7 @@ slots (a 75-step demonstration, a 75-step episode, the bootstrap frame) whose se
 only `--fill` frames each, once with `length_buckets=1` (whole slots) and once with `--buckets`.
 Prints one JSON line per (algorithm, fill, buckets).
 
-    python scripts/length_cuts_probe.py --fill 53,91 --buckets 8
+    python experiments/length_cuts_probe.py --fill 53,91 --buckets 8
 
 `first_call_s` includes compiling the chunk for the cut length; `block_s` is the mean of
 `--repeats` later chunks (one block each, `chunk_blocks=1`), after `block_until_ready`.
@@ -15,7 +15,7 @@ real one, so the cuts follow its real episode lengths: the same `--repeats` chun
 both learners in turn (so both see the same machine load), and the JSON line gives the mean
 block time of each, the cut lengths drawn, and the seconds spent compiling them:
 
-    python scripts/length_cuts_probe.py --memory-from /work/nav-runs/oa-reil/runs/reil-s0 --repeats 40
+    python experiments/length_cuts_probe.py --memory-from /work/nav-runs/oa-reil/runs/reil-s0 --repeats 40
 """
 import argparse
 import dataclasses
@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from reil.algorithms.sequence import sequence_memory_init
 from reil.data.rundir import RunDir
-from reil.interaction.nav_online import OBS_SHAPE, NavSettings, init_fn, make_learner, run_online
+from reil.protocols.nav import OBS_SHAPE, NavSettings, init_fn, make_learner, run_online
 
 CPU_SIZES = dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, epochs_per_episode=10,
                  chunk_blocks=1, length_buckets=1)

@@ -21,14 +21,14 @@ import numpy as np
 import reil  # noqa: F401
 from reil.algorithms.config import NOISE_FORMS, make_config
 from reil.envs.cartpole import MAX_EPISODE_STEPS
+from reil.experts.recoverability import LQR_WEIGHTS, lqr_gain, rollout, steps_up
 from reil.interaction.loop import exploration_gain, exploration_offset, run_episode
 from reil.interaction.online import OnlineLearner
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.models.mlp import Actor
 from reil.models.policy import actor_meta, save_policy
-from reil.supervisors.base import Supervisor
 from reil.supervisors.cartpole import SPEC_D_GOOD
-from reil.supervisors.recoverability import LQR_WEIGHTS, lqr_gain, rollout, steps_up
+from reil.supervisors.base import NoSupervisor
 
 EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1.0, batch_size=128,
                   updates_per_step=1, exploration_noise=0.1, buffer_capacity=200_000)
@@ -37,13 +37,6 @@ EXPERT_TD3 = dict(actor_lr=1e-3, actor_weight_decay=0.0, critic_lr=1e-3, alpha=1
 # Half the training episodes start anywhere in (roughly) D_good, not only near upright: the
 # expert must recover the states where it takes over, which upright starts never visit.
 WIDE_RESET = {"low": [-2.0, -2.0, -0.2, -2.0], "high": [2.0, 2.0, 0.2, 2.0]}
-
-
-class NoSupervisor(Supervisor):
-    """Nobody watches: the agent drives every step (expert training, evaluation)."""
-
-    def wants_control(self, obs, info=None):
-        return False
 
 
 def reset_states(n: int, seed: int) -> np.ndarray:
@@ -141,7 +134,7 @@ def upright_effort(act_fn, params, n_trials: int = UPRIGHT_TRIALS, seed: int = 9
 
 def expert_report(act_fn, params, trials: int = 100, noise_std: float = 0.0, noise_form: str = "additive") -> dict:
     """The four checks of an expert, under one set of names (`reil expert check`, the trainer's
-    targets and record, `scripts/train_authors_expert.py`): how many of `trials` resets it
+    targets and record, `experiments/train_authors_expert.py`): how many of `trials` resets it
     balances for 3000 steps and how many of the edge-of-D_good states it keeps up, both under
     the protocol's exploration noise if given (the take-over states: can the supervisor itself
     still save the pole from there?); how promptly it hands back a cart parked at the edge; how
@@ -214,7 +207,7 @@ def train_cartpole_expert(out: str | Path, seed: int = 0, max_steps: int = 150_0
 
 
 def write_lqr_expert(out: str | Path) -> dict:
-    """The saturated LQR controller of `reil.supervisors.recoverability` as an expert checkpoint:
+    """The saturated LQR controller of `reil.experts.recoverability` as an expert checkpoint:
     an actor without hidden layers whose one linear layer is `-K` and whose output is clipped,
     so `clip(-K s, -1, 1)` exactly. Not SPEC 3's supervisor (that is a TD3 expert); a model-based
     one for diagnostics (does a prompter supervisor close the gap to the paper?) and for users who

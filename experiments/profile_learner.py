@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where the CartPole learner's update time goes: per compiled operation, from XLA's CPU trace.
 
-    python scripts/profile_learner.py [--calls 40] [--seeds 20]
+    python experiments/profile_learner.py [--calls 40] [--seeds 20]
 
 Runs `Learner.train` (the paper's learner, 50 updates per call) under `jax.profiler` with
 XLA's per-operation trace events on, and prints JSON: microseconds per update by kind of

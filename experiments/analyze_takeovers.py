@@ -3,14 +3,14 @@
 --seed N` semantics (same loop, learner, seeds) for up to 12,000 steps and prints, per take-over:
 its length, whether the episode failed before the hand-back, and which D_good bound triggered it.
 With --oracle it also asks of every take-over state whether any controller could have saved it
-(`reil.supervisors.recoverability.savable`): a fall from a savable state is the supervisor's,
+(`reil.experts.recoverability.savable`): a fall from a savable state is the supervisor's,
 a fall from a lost one is not.
 
-    python scripts/analyze_takeovers.py                      # SPEC 3's supervisor rule
-    python scripts/analyze_takeovers.py --handback 0.5       # the diagnostics' other rules
-    python scripts/analyze_takeovers.py --d-good paper
-    python scripts/analyze_takeovers.py --seed 3 --oracle --json takeovers-3.json
-    python scripts/analyze_takeovers.py --summarize takeovers-*.json   # over seeds, from --oracle files
+    python experiments/analyze_takeovers.py                      # SPEC 3's supervisor rule
+    python experiments/analyze_takeovers.py --handback 0.5       # the diagnostics' other rules
+    python experiments/analyze_takeovers.py --d-good paper
+    python experiments/analyze_takeovers.py --seed 3 --oracle --json takeovers-3.json
+    python experiments/analyze_takeovers.py --summarize takeovers-*.json   # over seeds, from --oracle files
 """
 import argparse
 import json
@@ -42,7 +42,7 @@ args = ap.parse_args()
 
 def summarize(paths):
     """Per seed and in all: where the supervised steps of the runs in `paths` went."""
-    from reil.supervisors.recoverability import HORIZON, NEVER
+    from reil.experts.recoverability import HORIZON, NEVER
 
     rows, experts = [], []
     for path in paths:
@@ -121,7 +121,7 @@ print("exit variable (0 x,1 xdot,2 theta,3 thetadot):", Counter(s["why"] for s i
 print("longest", sorted(segs, key=lambda s: -s["len"])[:5])
 
 if args.oracle:
-    from reil.supervisors.recoverability import HORIZON, NEVER, SURVIVAL_KEYS, savable
+    from reil.experts.recoverability import HORIZON, NEVER, SURVIVAL_KEYS, savable
 
     r = savable(np.array([s["obs"] for s in segs]), sup.policy._act, sup.policy.params, d=d)
     for i, s in enumerate(segs):

@@ -8,7 +8,7 @@ was already lost. `savable` tells the two apart: it asks whether *some* controll
 cart-pole up for `horizon` steps from the take-over state - the expert itself, a saturated LQR
 controller, full force for the first k steps and then either of them, and a cross-entropy
 search over the first 60 steps' actions. A state none of them saves is lost as far as we can
-tell; `pole_lost` gives a proof for the pole-angle case. `scripts/analyze_takeovers.py
+tell; `pole_lost` gives a proof for the pole-angle case. `experiments/analyze_takeovers.py
 --oracle` applies it to a ReIL run's take-overs.
 """
 from __future__ import annotations

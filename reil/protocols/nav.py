@@ -1,0 +1,930 @@
+"""The navigation protocol (SPEC 4), its one home: the sequence learner
+(`reil.algorithms.sequence`, MimeticSNAIL actor and critics) on the simulated robot's tasks.
+
+Every navigation command runs through here: `reil train nav-oa|nav-th` and `reil bench nav`
+(`run_online`), `reil teleop nav` / `reil record nav` (`NavRun` driven by
+`reil.teleop.nav.NavSession`), `reil train --offline` on a navigation dataset
+(`train_offline_dataset`), `reil eval` (`evaluate_run`) and `reil run --tasks`
+(`run_task_queue`). Every random number comes from `reil.interaction.seeding`'s named streams.
+
+Online protocol, per episode:
+
+1. `run_episode` (the one interaction loop) with a `SequenceAgent` and the supervisor;
+2. the episode is packed with the demonstration it was conditioned on into one sequence
+   `[demo, episode, s_{T+1}]` and stored in the sequence memory;
+3. `train_epochs` runs the between-episode schedule (`epochs_per_episode` passes over the
+   stored sequences), keyed by `epochs_key(seed, episode)`;
+4. the per-episode metrics of `reil.metrics.nav` are recorded, and the run directory is
+   checkpointed.
+
+Which demonstration conditions an episode (`NavSettings.demo`):
+
+- "last-success" (default): none until the task has had a successful episode, then the most
+  recent successful episode of that task, as executed (supervisor frames included, with their
+  `f_demo`). SPEC 4: the agent receives no demonstration before RL begins; with a supervisor
+  that prevents failures most episodes succeed, so this is usually the previous episode, the
+  closest on-robot analogue of "show it what the task looks like" that needs no extra
+  supervisor time.
+- "expert": one whole-task supervisor demonstration per task, recorded before RL begins (its
+  steps are not counted in the episodes' supervised steps). This departs from SPEC 4's
+  single-task protocol; it is what multi-task mode needs, because there the demonstration is
+  what tells the model which task it is doing. Only the simulated supervisor can give it.
+- "none": never conditioned.
+
+Offline protocol (`train_offline` + `evaluate`): a fresh learner trained for a number of epochs
+over all stored sequences, then evaluated in the simulator with the supervisor still watching
+(as the paper's offline rows report supervised steps), no learning during evaluation.
+
+One run directory layout (`reil.data.rundir`) for every producer. `run.json` holds `task`
+(`nav-oa`, or `nav-oa,nav-th` for a multi-task run), `algo`, `seed`, the resolved `config`,
+and a `nav` block: `protocol` (who made it: "online", "teleop", "record", "offline"), `tasks`,
+`settings` (`NavSettings`), `memory_capacity`, `episodes` (online: the run's length). After
+every episode: one metrics row (`reil.interaction.train.end_episode`'s, with the protocol's
+row under `row`), TensorBoard scalars, and an atomic checkpoint of
+`((learner state, {task: padded demonstration}), sequence memory)`, whose counters add
+`demo_len` (`{task: length}`, -1: none yet). An online run continues from its last finished
+episode exactly as if it had not stopped; a finished one returns at once, memory included,
+which is how `reil bench nav`'s offline mode reuses online data without acting again.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, ClassVar, NamedTuple, Sequence
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import reil
+from reil.algorithms.config import ReILConfig, make_config
+from reil.algorithms.sequence import (
+    SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
+)
+from reil.data.rundir import RunDir, RunDirError
+from reil.interaction.loop import Episode, Step, ZeroAgent, run_episode
+from reil.interaction.seeding import (
+    demo_episode_seed, episode_seed, epochs_key, eval_episode_seed, learner_key, offline_key, queue_episode_seed,
+)
+from reil.metrics.nav import episode_metrics
+from reil.supervisors.base import AlwaysInControl
+from reil.supervisors.nav import takeovers
+
+NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
+OBS_SHAPE = (30, 40, 3)
+MAX_STEPS = 75
+TF_THRESHOLD = 0.5
+DEMO_CHOICES = ("last-success", "expert", "none")
+TEACHABLE_DEMOS = ("last-success", "none")
+"""What a run without the simulated supervisor's demonstrations can use (teleop, record, offline)."""
+PROTOCOLS = ("online", "teleop", "record", "offline")
+MEMORY_CAPACITY = 100
+"""Sequences a teleop / record run keeps (a ring beyond; SPEC 4's online runs have 100 episodes)."""
+
+PRESETS: dict[str, dict] = {
+    "paper": {},
+    # Sizes meant for a CPU, those of docs/results/nav (the paper's need a GPU: about 5 s a
+    # minibatch here). With these the offline BC probe learns the supervisor's speed in about 50
+    # updates; between episodes the paper's 10 epochs are 10 minibatch updates while the memory
+    # holds up to 8 episodes. `chunk_blocks=1`: a chunk is rounded up to whole blocks, so larger
+    # chunks would train more than the schedule asks for.
+    "cpu": dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1),
+}
+
+
+@dataclass(frozen=True)
+class NavSettings:
+    """Everything that decides a navigation learner and protocol, besides the algorithm.
+    Defaults are the paper's (SPEC 4, 5: the "paper" preset); `from_preset("cpu")` the CPU sizes.
+    Recorded with every result and run directory."""
+
+    latent: int = 100
+    tc_length: int = 75
+    tc_filters: int = 30
+    critic_hidden: int = 100
+    batch_size: int = 32
+    epochs_per_episode: int = 10
+    prev_action: bool = False
+    """Does feeding the executed `a_{t-1}` beside `f_demo_{t-1}` help the policy? The paper's
+    MimeticSNAIL feeds `f_demo_{t-1}` only (False); no committed run has tried True."""
+    chunk_blocks: int = 4
+    length_buckets: int = 1
+    """Updates compute over their minibatch cut after its longest sequence, rounded up to one of
+    this many lengths (`SequenceLearner.length_buckets`; 1: the whole 151-frame slots). The same
+    maths on fewer frames, but each cut length compiles once, and a minibatch is cut only as far
+    as its longest sequence. On a finished 100-episode TH memory 8 lengths take 0.69 of the time
+    per block, after 108 s of compiling; on OA every draw needs all 151 frames. It stays opt-in:
+    the cuts change rounding, so the default keeps committed results reproducible (docs/snail.md)."""
+    demo: str = "last-success"
+    max_steps: int = MAX_STEPS
+    config: dict = field(default_factory=dict)
+    """Other `ReILConfig` fields, over the paper's navigation table (`--set alpha=0.1`)."""
+
+    SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets",)
+    """Settings that change how fast updates run, not the protocol, so a run may be continued with
+    other values (`online_run_dir`) and merged into one table (`reil bench nav --merge`).
+    length_buckets only skips padding. Not chunk_blocks: the number of chunks sets how the PRNG
+    key is split, so it changes which minibatches are drawn."""
+
+    @classmethod
+    def protocol(cls, settings: dict) -> dict:
+        """A settings dict (`to_dict`) without the `SPEED_ONLY` ones: what decides which run it is."""
+        return {k: v for k, v in settings.items() if k not in cls.SPEED_ONLY}
+
+    @classmethod
+    def from_preset(cls, preset: str = "paper", **overrides) -> "NavSettings":
+        """A preset with field overrides; a `ReILConfig` field goes into `config` (one namespace
+        for `--set`: every sequence-learner and config field)."""
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+        own = {f.name for f in dataclasses.fields(cls)} - {"config"}
+        config_fields = {f.name for f in dataclasses.fields(ReILConfig)} - {"algo"}
+        unknown = sorted(set(overrides) - own - config_fields)
+        if unknown:
+            raise ValueError(f"unknown navigation setting(s) {', '.join(unknown)}; choose from "
+                             f"{', '.join(sorted(own | config_fields))}")
+        mine = {k: v for k, v in overrides.items() if k in own}
+        config = {k: v for k, v in overrides.items() if k not in own}
+        return cls(**{**PRESETS[preset], **mine, "config": config})
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NavSettings":
+        return cls(**d)
+
+    def __post_init__(self):
+        if self.demo not in DEMO_CHOICES:
+            raise ValueError(f"demo must be one of {', '.join(DEMO_CHOICES)}, got {self.demo!r}")
+        for name in ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "chunk_blocks",
+                     "length_buckets", "max_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.epochs_per_episode < 0:
+            raise ValueError(f"epochs_per_episode must be >= 0, got {self.epochs_per_episode}")
+        if self.max_steps > MAX_STEPS:
+            raise ValueError(f"max_steps must be <= the environments' limit {MAX_STEPS}, got {self.max_steps}")
+
+    @property
+    def seq_len(self) -> int:
+        # a demonstration is itself at most one episode long
+        demo = 0 if self.demo == "none" else self.max_steps
+        return demo + self.max_steps + 1
+
+    def is_paper(self) -> bool:
+        """The paper's learner, schedule and episode length (how updates are chunked aside)."""
+        paper = NavSettings(demo=self.demo, chunk_blocks=self.chunk_blocks, length_buckets=self.length_buckets)
+        return self == paper
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
+    config = make_config(algo, "nav", **{**settings.config, "batch_size": settings.batch_size,
+                                         "epochs_per_episode": settings.epochs_per_episode})
+    if config.pretrain_demo_steps or config.pretrain_updates:
+        raise ValueError(f"{algo}: BC pre-training is not implemented for the navigation protocol")
+    return SequenceLearner(config, obs_shape=OBS_SHAPE, act_dim=2, latent=settings.latent,
+                           tc_length=settings.tc_length, tc_filters=settings.tc_filters,
+                           critic_hidden=settings.critic_hidden, prev_action=settings.prev_action,
+                           chunk_blocks=settings.chunk_blocks, length_buckets=settings.length_buckets)
+
+
+@functools.lru_cache(maxsize=None)
+def init_fn(learner: SequenceLearner):
+    """`jit(learner.init)`, one per learner description: runs and evaluations of one
+    configuration compile it once."""
+    return jax.jit(learner.init)
+
+
+def parse_tasks(text: str | Sequence[str]) -> tuple[str, ...]:
+    """`"oa,th"` / `"nav-oa"` / `["oa"]` as short task names, checked."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    tasks = tuple(t.strip().removeprefix("nav-") for t in items if t.strip())
+    bad = [t for t in tasks if t not in NAV_ENVS]
+    if not tasks or bad:
+        raise ValueError(f"unknown navigation task(s) {', '.join(bad) or repr(text)}; choose from {', '.join(NAV_ENVS)}")
+    return tasks
+
+
+def task_name(tasks: Sequence[str]) -> str:
+    """`run.json`'s `task`: `nav-oa`, or `nav-oa,nav-th` for a multi-task run."""
+    return ",".join(f"nav-{t}" for t in tasks)
+
+
+def make_env(task: str):
+    if task not in NAV_ENVS:
+        raise ValueError(f"unknown navigation task {task!r}; choose from {', '.join(NAV_ENVS)}")
+    import reil.envs  # noqa: F401  (registers the environments)
+
+    return gym.make(NAV_ENVS[task], render_mode="rgb_array")
+
+
+def make_supervisor():
+    from reil.supervisors.nav import NavSupervisor
+
+    return NavSupervisor()
+
+
+# ---------------------------------------------------------------------- the agent adapter
+class SequenceAgent:
+    """`SequencePolicy` behind the loop's `Agent` interface (`reset()`, `act(obs)`).
+
+    The loop does not pass `f_demo_{t-1}`, so the adapter learns who drove each step from the
+    loop itself: pass `agent.observe` as `run_episode(..., on_step=agent.observe)` (or call it
+    from your own `on_step`). `observe(step)` stores `step.f_demo` and the executed `step.action`,
+    which the next `act` feeds as `f_demo_prev` / `prev_action`. Without `observe` every step
+    would look agent-driven. `last_p_tf` is the policy's `P(f_tf)` of the latest `act`.
+    """
+
+    def __init__(self, policy: SequencePolicy, demo: dict | None = None):
+        self.policy, self.demo = policy, demo
+        self.reset()
+
+    def reset(self) -> None:
+        self.policy.reset(self.demo)
+        self.f_demo_prev, self.prev_action = 0.0, None
+        self.last_p_tf = 0.0
+        self.fed: list[float] = []  # f_demo_prev actually fed per step (for checks)
+        self.p_tf: list[float] = []
+
+    def act(self, obs) -> np.ndarray:
+        a, p = self.policy.act(obs, self.f_demo_prev, self.prev_action)
+        self.fed.append(self.f_demo_prev if len(self.fed) else 0.0)
+        self.last_p_tf = p
+        self.p_tf.append(p)
+        return a
+
+    def observe(self, step: Step) -> None:
+        self.f_demo_prev = float(step.f_demo)
+        self.prev_action = np.asarray(step.action, np.float32)
+
+
+# ---------------------------------------------------------------------- episode records
+def episode_record(ep: Episode) -> dict:
+    """The NumPy dict `pack_sequence` takes (obs has T + 1 frames: the last is `s_{T+1}`)."""
+    s = ep.steps
+    return dict(
+        obs=np.stack([x.obs for x in s] + [s[-1].next_obs]),
+        action=np.stack([x.action for x in s]).astype(np.float32),
+        r_task=np.array([x.r_task for x in s], np.float32),
+        terminated=np.array([x.terminated for x in s], np.float32),
+        f_demo=np.array([x.f_demo for x in s], np.float32),
+        f_s=np.array([x.f_s for x in s], np.float32),
+    )
+
+
+def as_demo(record: dict) -> dict:
+    """A stored episode as a demonstration: its T frames (not the bootstrap frame)."""
+    return dict(obs=record["obs"][:-1], action=record["action"], f_demo=record["f_demo"], f_s=record["f_s"])
+
+
+def pad_demo(demo: dict | None, max_steps: int) -> dict:
+    """A demonstration (or none) in fixed shapes, `max_steps` frames: checkpoints need a template of
+    known shapes before they read anything."""
+    out = dict(obs=np.zeros((max_steps,) + OBS_SHAPE, np.uint8), action=np.zeros((max_steps, 2), np.float32),
+               f_demo=np.zeros(max_steps, np.float32), f_s=np.zeros(max_steps, np.float32))
+    if demo is not None:
+        for k in out:
+            out[k][:len(demo["action"])] = demo[k]
+    return out
+
+
+def unpad_demo(padded: dict, demo_len: int) -> dict | None:
+    """`pad_demo` undone; `demo_len` -1 means there was none."""
+    if demo_len < 0:
+        return None
+    return {k: np.asarray(v)[:demo_len] for k, v in padded.items()}
+
+
+def demo_len(demo: dict | None) -> int:
+    return 0 if demo is None else len(demo["action"])
+
+
+def nav_metrics(ep: Episode) -> dict:
+    """`reil.metrics.nav.episode_metrics` of one loop episode (labels on agent steps)."""
+    acts = np.stack([s.action for s in ep.steps])
+    agent = np.stack([s.agent_action for s in ep.steps])
+    labels = np.stack([np.full(2, np.nan) if s.label is None else s.label for s in ep.steps])
+    return episode_metrics(acts, ep.f_demo, agent, labels)
+
+
+def episode_takeovers(ep: Episode) -> list[dict]:
+    """Where and why the supervisor took over (`reil.supervisors.nav.takeovers`): the rows keep
+    it so that a table's supervised steps can be traced to the `D_good` bound behind them."""
+    return takeovers([st.info for st in ep.steps], [st.f_demo for st in ep.steps])
+
+
+def outcome(ep: Episode) -> dict:
+    info = ep.steps[-1].info
+    return {"success": bool(info.get("success", False)), "failure": info.get("failure") or None}
+
+
+def episode_row(ep: Episode, index: int, task: str, agent=None) -> dict:
+    """The protocol's row of one episode: the four metrics, outcome, take-overs, `P(f_tf)`."""
+    p_tf = getattr(agent, "p_tf", None)
+    return {"episode": index, "task": task, **nav_metrics(ep), **outcome(ep), "takeovers": episode_takeovers(ep),
+            "p_tf_max": float(max(p_tf)) if p_tf else None, "episode_wall_s": ep.wall_time_s}
+
+
+def supervisor_record(env, supervisor, seed: int, max_steps: int = MAX_STEPS) -> dict:
+    """One whole-task supervisor episode (the supervisor drives every step) as a record."""
+    ep = run_episode(env, ZeroAgent(2), AlwaysInControl(supervisor), seed=seed, max_steps=max_steps, keep_info=True)
+    return episode_record(ep)
+
+
+def expert_demo(env, supervisor, seed: int, max_steps: int = MAX_STEPS) -> dict:
+    """One whole-task supervisor demonstration (at most `max_steps`: the sequences leave room for
+    a demonstration of one episode's length)."""
+    return as_demo(supervisor_record(env, supervisor, seed, max_steps))
+
+
+def expert_memory(task: str, n: int, settings: NavSettings, seed: int = 0) -> SequenceMemory:
+    """`n` whole-task supervisor episodes of `task` (resets `demo_episode_seed(seed, i)`) as a
+    sequence memory (no demonstration part): offline behaviour-cloning data."""
+    env, sup = make_env(task), make_supervisor()
+    memory = sequence_memory_init(n, settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
+    try:
+        for i in range(n):
+            rec = supervisor_record(env, sup, demo_episode_seed(seed, i), settings.max_steps)
+            memory = sequence_memory_add(memory, pack_sequence(None, rec, settings.seq_len))
+    finally:
+        env.close()
+    return memory
+
+
+def next_demo(settings: NavSettings, demo: dict | None, record: dict, success: bool) -> dict | None:
+    """The demonstration that conditions the task's next episode ("last-success": this episode,
+    as executed, if it succeeded; otherwise unchanged)."""
+    if settings.demo == "last-success" and success:
+        return as_demo(record)
+    return demo
+
+
+@jax.jit
+def _all_finite_jit(tree):
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def all_finite(tree) -> bool:
+    return bool(_all_finite_jit(tree))
+
+
+# ---------------------------------------------------------------------- the run directory
+def run_spec(tasks: Sequence[str], algo: str, seed: int, settings: NavSettings, *, protocol: str,
+             memory_capacity: int, episodes: int | None = None, **extra) -> dict:
+    """`run.json` of a navigation run (validates algorithm and settings)."""
+    tasks = parse_tasks(tasks)
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    if protocol != "online" and settings.demo not in TEACHABLE_DEMOS:
+        raise ValueError(f"demo {settings.demo!r} is not available here; choose from {', '.join(TEACHABLE_DEMOS)}")
+    if memory_capacity < 1:
+        raise ValueError(f"memory capacity must be >= 1 sequence, got {memory_capacity}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    config = make_learner(algo, settings).config.to_dict()
+    return {"task": task_name(tasks), "algo": algo, "seed": int(seed), "budget": None, "config": config,
+            "nav": {"protocol": protocol, "tasks": list(tasks), "episodes": None if episodes is None else int(episodes),
+                    "settings": settings.to_dict(), "memory_capacity": int(memory_capacity), **extra}}
+
+
+def is_nav_run(rd: RunDir) -> bool:
+    return "nav" in rd.run or str(rd.run.get("task", "")).startswith("nav-")
+
+
+def create_run(path, spec: dict) -> RunDir:
+    """The one writer of a new navigation run directory."""
+    return RunDir.create(Path(path), {**spec, "reil_version": reil.__version__})
+
+
+def online_run_dir(path, spec: dict) -> RunDir:
+    """The run directory of one online run: a new one, or `path` itself if it holds this same run
+    (algorithm, tasks, seed, episode count, settings, config). Anything else is refused: continuing
+    a different run would mix two protocols in one memory."""
+    path = Path(path)
+    if not (path / "run.json").exists():
+        return create_run(path, spec)
+    rd = RunDir.open(path)
+    want, have = json.loads(json.dumps(spec)), json.loads(json.dumps(rd.run))  # as it reads back
+    have.pop("reil_version", None)
+    for run in (want, have):  # speed knobs change how fast a run goes, not which run it is
+        if isinstance(run.get("nav"), dict) and isinstance(run["nav"].get("settings"), dict):
+            run["nav"]["settings"] = NavSettings.protocol(run["nav"]["settings"])
+    diff = [k for k in want if have.get(k) != want[k]]
+    if diff:
+        raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); choose another directory")
+    return rd
+
+
+def open_session_run(task: str, algo: str, seed: int, run_dir, settings: NavSettings, protocol: str,
+                     memory_capacity: int = MEMORY_CAPACITY) -> tuple[RunDir, bool]:
+    """`reil teleop nav` / `reil record nav`: the run directory to continue (any navigation run of
+    this one task keeps its own learner) or a new one; `(rd, resumed)`."""
+    (short,) = parse_tasks(task)
+    if (Path(run_dir) / "run.json").exists():
+        rd = RunDir.open(run_dir)
+        if "nav" not in rd.run or rd.run["nav"].get("tasks") != [short]:
+            raise ValueError(f"run directory {run_dir} holds task {rd.run.get('task')!r}, not a navigation run "
+                             f"of {task_name([short])!r}")
+        return rd, True
+    spec = run_spec([short], algo, seed, settings, protocol=protocol, memory_capacity=memory_capacity)
+    return create_run(run_dir, spec), False
+
+
+class _Saved(NamedTuple):
+    """What `end_episode` checkpoints (`(online.state, online.buffer)`)."""
+
+    state: tuple  # (learner state, {task: padded demonstration})
+    buffer: SequenceMemory
+
+
+class NavRun:
+    """One navigation run: its learner state, sequence memory, demonstrations, counters and rows,
+    and the run directory they are kept in (`rd`; None: in memory only, from `spec`).
+
+    `resume=False` only reads the run directory (`reil eval`): its metrics stay as they are."""
+
+    def __init__(self, rd: RunDir | None, spec: dict | None = None, *, resume: bool = True):
+        run = spec if spec is not None else rd.run
+        nav = run["nav"]
+        self.rd, self.run = rd, run
+        self.algo, self.seed = run["algo"], int(run["seed"])
+        self.protocol = nav["protocol"]
+        self.tasks = tuple(nav["tasks"])
+        self.settings = NavSettings.from_dict(nav["settings"])
+        self.capacity = int(nav["memory_capacity"])
+        self.n_episodes = nav.get("episodes")
+        self.learner = make_learner(self.algo, self.settings)
+        self.state = init_fn(self.learner)(learner_key(self.seed))
+        self.memory = sequence_memory_init(self.capacity, self.settings.seq_len, OBS_SHAPE, 2, obs_dtype=jnp.uint8)
+        self.demos: dict[str, dict | None] = {t: None for t in self.tasks}
+        self.counters: dict = {"episodes": 0, "env_steps": 0, "supervised_steps": 0, "wall_time_s": 0.0}
+        self.episodes: list[dict] = []
+        """The protocol's rows, one per episode (`episode_row` plus training fields)."""
+        self.metrics: dict = {}
+        """The losses and Q of the latest training."""
+        if rd is not None and rd.checkpoint_path.exists():
+            tree, counters = rd.load_checkpoint(self._tree())
+            (state, padded), memory = jax.tree.map(jnp.asarray, tree)
+            self.state, self.memory = state, memory
+            self.demos = {t: unpad_demo(padded[t], int(counters["demo_len"][t])) for t in self.tasks}
+            self.counters = {**self.counters, **counters}
+            if resume:
+                rd.truncate_metrics(self.counters["episodes"])
+            self.episodes = [m["row"] for m in rd.read_metrics()[:self.counters["episodes"]]]
+        self.restored = int(self.counters["episodes"])
+        """Episodes loaded from the checkpoint rather than run by this process."""
+        self.wall_s = float(self.counters["wall_time_s"])
+        """Seconds, over every process that worked on the run."""
+
+    @property
+    def task(self) -> str:
+        """The run's task where it has one (teleop, record, offline runs)."""
+        if len(self.tasks) != 1:
+            raise ValueError(f"{self.run['task']} is a multi-task run")
+        return self.tasks[0]
+
+    def _tree(self):
+        return (self.state, {t: pad_demo(d, self.settings.max_steps) for t, d in self.demos.items()}), self.memory
+
+    # ----------------------------------------------------------------- acting
+    def agent(self, task: str | None = None) -> SequenceAgent:
+        return SequenceAgent(self.learner.policy(self.state, capacity=self.settings.seq_len),
+                             self.demos[task or self.task])
+
+    def refresh(self, agent: SequenceAgent, task: str | None = None) -> None:
+        """The agent acts on the current actor and demonstration from its next `reset`."""
+        agent.policy = self.learner.policy(self.state, capacity=self.settings.seq_len)
+        agent.demo = self.demos[task or self.task]
+
+    def record_expert_demos(self, envs: dict, supervisor) -> None:
+        """"expert": one whole-task demonstration per task, before the first episode."""
+        for i, t in enumerate(self.tasks):
+            self.demos[t] = expert_demo(envs[t], supervisor, demo_episode_seed(self.seed, i), self.settings.max_steps)
+
+    def warm_up(self, agent: SequenceAgent) -> None:
+        """Compile the acting step and the training chunk before the first episode.
+
+        Tracing and compiling hold the GIL for long stretches (measured: a teleop window drops to
+        ~20 fps on a loaded 2-core CPU while they run), whereas a compiled chunk releases it;
+        compiling once at start-up keeps the between-episode training itself at full frame rate.
+        The chunk's result is discarded: the learner is unchanged."""
+        agent.reset()
+        agent.act(np.zeros(OBS_SHAPE, np.uint8))
+        agent.reset()
+        # the rest of `learn` compiles too: storing a sequence, the finiteness check, key derivation
+        n = self.settings.max_steps
+        dummy = dict(obs=np.zeros((n + 1,) + OBS_SHAPE, np.uint8), action=np.zeros((n, 2), np.float32),
+                     r_task=np.zeros(n, np.float32), terminated=np.zeros(n, np.float32),
+                     f_demo=np.zeros(n, np.float32), f_s=np.zeros(n, np.float32))
+        memory = sequence_memory_add(self.memory, pack_sequence(pad_demo(None, n), dummy, self.settings.seq_len))
+        epochs_key(self.seed, 0)
+        if self.learner.config.epochs_per_episode > 0:
+            state, _ = self.learner.train_chunk(self.state, memory, epochs_key(self.seed, 0))
+            all_finite(state.actor)
+        import tensorboardX  # noqa: F401  (end_episode's writer; a slow first import)
+
+    # ----------------------------------------------------------------- between episodes
+    def learn(self, ep: Episode, index: int, task: str, demo: dict | None, *, agent=None, train: bool = True) -> dict:
+        """Steps 2 and 3 of the protocol: store `[demo, episode]` (the demonstration it was acted
+        on), train the between-episode epochs, pick the task's next demonstration. Returns the
+        episode's row (also appended to `episodes`)."""
+        from reil.interaction.online import TrainingDiverged
+
+        t0 = time.perf_counter()
+        rec = episode_record(ep)
+        memory = sequence_memory_add(self.memory, pack_sequence(demo, rec, self.settings.seq_len))
+        state, metrics = self.state, None
+        if train:
+            state, metrics = self.learner.train_epochs(state, memory, epochs_key(self.seed, index),
+                                                       n_episodes=int(memory.size))
+            if not all_finite(state.actor):
+                raise TrainingDiverged(f"a loss became NaN/inf after episode {index}; the last good checkpoint is kept")
+        self.state, self.memory = state, memory
+        out = outcome(ep)
+        self.demos[task] = next_demo(self.settings, demo, rec, out["success"])
+        if metrics is not None:
+            self.metrics = {k: float(v) for k, v in metrics.items()}
+        row = {**episode_row(ep, index, task, agent), "demo_len": demo_len(demo), "memory_size": int(memory.size),
+               "train_wall_s": time.perf_counter() - t0}
+        self.episodes.append(row)
+        return row
+
+    def save(self, ep: Episode, row: dict, *, wall_s: float, extra: dict | None = None) -> None:
+        """The episode's bookkeeping in the run directory (`end_episode`: counters, metrics row,
+        TensorBoard, checkpoint)."""
+        from reil.interaction.train import end_episode
+
+        self.wall_s = wall_s
+        if self.rd is None:
+            return
+        self.counters["demo_len"] = {t: -1 if d is None else demo_len(d) for t, d in self.demos.items()}
+        state, memory = self._tree()
+        end_episode(self.rd, _Saved(state, memory), self.counters, index=row["episode"], f_demo=ep.f_demo,
+                    terminated=bool(ep.steps[-1].terminated), metrics=self.metrics,
+                    extra={**(extra or {}), "row": row}, wall_time_s=wall_s)
+
+    def checkpoint(self) -> None:
+        """The checkpoint alone (offline training: no episode to record)."""
+        self.counters["demo_len"] = {t: -1 if d is None else demo_len(d) for t, d in self.demos.items()}
+        self.rd.save_checkpoint(self._tree(), self.counters)
+
+    def status(self) -> str:
+        return f"learner: {int(self.memory.size)} sequences, demo " + (
+            ", ".join(f"{t} {demo_len(d) or 'none'}" for t, d in self.demos.items()))
+
+    def summary(self) -> dict:
+        """summary.json of an online run: totals and the mean metrics over its episodes."""
+        from reil.metrics.nav import METRICS, summarize
+
+        s = summarize(self.episodes) if self.episodes else {}
+        return {"task": self.run["task"], "algo": self.algo, "seed": self.seed, "protocol": self.protocol,
+                "episodes": len(self.episodes), "successes": sum(bool(r["success"]) for r in self.episodes),
+                "env_steps": int(self.counters["env_steps"]), "supervised_steps": int(self.counters["supervised_steps"]),
+                "wall_time_s": round(self.wall_s, 3), "run_dir": None if self.rd is None else str(self.rd.path),
+                **{k: _finite(s[k]["mean"]) for k in METRICS if k in s}}
+
+
+def _finite(x: float) -> float | None:
+    """NaN (no labelled agent step, a single episode's std) as JSON null."""
+    return None if x is None or math.isnan(x) else float(x)
+
+
+# ---------------------------------------------------------------------- online
+def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, settings: NavSettings | None = None,
+               *, progress: Callable[[NavRun], None] | None = None, train: bool = True, run_dir=None) -> NavRun:
+    """Online IIL with the simulated supervisor: `n_episodes` episodes, tasks alternating in the
+    order given (multi-task when there are several), training between episodes. Returns the
+    `NavRun` (`episodes`: the rows). `progress(run)` is called after every episode
+    (`run.episodes[-1]` is its row). With `run_dir` the run is checkpointed after every episode,
+    continued from there when called again (module docstring), and `summary.json` is written when
+    it has all its episodes."""
+    settings = settings or NavSettings()
+    spec = run_spec(tasks, algo, seed, settings, protocol="online", memory_capacity=max(int(n_episodes), 1),
+                    episodes=n_episodes)
+    rd = None if run_dir is None else online_run_dir(run_dir, spec)
+    run = NavRun(rd, spec)
+    envs = {t: make_env(t) for t in run.tasks}
+    sup = make_supervisor()
+    if run.restored == 0 and settings.demo == "expert":
+        run.record_expert_demos(envs, sup)
+    wall_before, t_run = run.wall_s, time.perf_counter()
+    try:
+        for i in range(run.restored, n_episodes):
+            task = run.tasks[i % len(run.tasks)]
+            demo = run.demos[task]
+            agent = run.agent(task)
+            ep = run_episode(envs[task], agent, sup, seed=episode_seed(seed, i), max_steps=settings.max_steps,
+                             on_step=agent.observe, keep_info=True)
+            row = run.learn(ep, i, task, demo, agent=agent, train=train)
+            run.save(ep, row, wall_s=wall_before + time.perf_counter() - t_run)
+            if progress is not None:
+                progress(run)
+        if rd is not None and len(run.episodes) >= n_episodes:
+            rd.write_summary(run.summary())
+    finally:
+        for e in envs.values():
+            e.close()
+        if rd is not None:
+            rd.close()
+    return run
+
+
+# ---------------------------------------------------------------------- offline
+def merge_memories(memories: Sequence[SequenceMemory]) -> SequenceMemory:
+    """One memory holding the stored sequences of all `memories` (all of one `seq_len`)."""
+    parts = [jax.tree.map(lambda a, n=int(m.size): a[:n], m.data) for m in memories]
+    data = jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+    n = int(data.ep_len.shape[0])
+    return SequenceMemory(data, jnp.asarray(n, jnp.int32), jnp.asarray(0, jnp.int32))
+
+
+def offline_updates(learner: SequenceLearner, n_episodes: int, epochs: int) -> int:
+    """Updates `train_offline` runs: `epochs` passes of `ceil(n_episodes / batch)` minibatches,
+    rounded up to whole compiled chunks."""
+    return learner.n_chunks(epochs * math.ceil(n_episodes / learner.config.batch_size)) * learner.updates_per_chunk
+
+
+def train_offline(algo: str, memory: SequenceMemory, epochs: int, seed: int = 0,
+                  settings: NavSettings | None = None,
+                  progress: Callable[[int, int, dict], None] | None = None):
+    """A fresh learner (`learner_key(seed)`) trained for `epochs` passes over `memory` (one pass:
+    `ceil(N / batch)` minibatches, the online schedule's epoch; keys from `offline_key(seed)`).
+    Returns `(learner, state, wall_s)`. `progress(done, total, metrics)` is called after every
+    compiled chunk: updates done and in all (whole chunks: the requested count rounded up), and
+    the losses and Q of the chunk's last block as floats."""
+    settings = settings or NavSettings()
+    learner = make_learner(algo, settings)
+    state = init_fn(learner)(learner_key(seed))
+    n_chunks = learner.n_chunks(offline_updates(learner, int(memory.size), epochs))
+    per_chunk = learner.updates_per_chunk
+    t0 = time.perf_counter()
+    for i, k in enumerate(jax.random.split(offline_key(seed), n_chunks) if n_chunks else ()):
+        state, metrics = learner.train_chunk(state, memory, k)
+        if progress is not None:  # floats: reports finished work, not queued work
+            progress((i + 1) * per_chunk, n_chunks * per_chunk, {m: float(v) for m, v in metrics.items()})
+    jax.block_until_ready(state.actor)
+    return learner, state, time.perf_counter() - t0
+
+
+def dataset_episodes(dataset, tr) -> list[tuple[dict, bool]]:
+    """A navigation dataset's episodes as `episode_record` dicts, with their success (read from
+    the rewards: a successful episode ends `terminated` with the success reward `2 / (1 - gamma)`
+    > 1; every other step earns 1)."""
+    import minari
+
+    from reil.data.dataset import DatasetError, locate
+
+    if tuple(tr.obs.shape[1:]) != OBS_SHAPE or tr.obs.dtype != np.uint8 or tuple(tr.action.shape[1:]) != (2,):
+        raise DatasetError(f"dataset {dataset!r} does not hold navigation frames {OBS_SHAPE} uint8 and (v, omega) "
+                           f"actions: observations {tr.obs.shape[1:]} {tr.obs.dtype}, actions {tr.action.shape[1:]}")
+    if not (np.all(np.isfinite(tr.action)) and np.all(np.isin(tr.f_demo, (0, 1)))):
+        raise DatasetError(f"dataset {dataset!r} holds non-finite actions or f_demo outside {{0, 1}}")
+    ds = minari.MinariDataset(locate(dataset).data_path)
+    lengths = [int(m["total_steps"]) for m in ds.storage.get_episode_metadata(ds.episode_indices)]
+    if sum(lengths) != len(tr) or len(lengths) != tr.episodes:
+        raise DatasetError(f"dataset {dataset!r}: episode lengths {sum(lengths)} do not add up to {len(tr)} rows")
+    out, start = [], 0
+    for n in lengths:
+        e = slice(start, start + n)
+        rec = dict(obs=np.concatenate([tr.obs[e], tr.next_obs[start + n - 1:start + n]]),
+                   action=tr.action[e].astype(np.float32), r_task=tr.r_task[e].astype(np.float32),
+                   terminated=tr.terminated[e].astype(np.float32), f_demo=tr.f_demo[e].astype(np.float32),
+                   f_s=tr.f_s[e].astype(np.float32))
+        out.append((rec, bool(tr.terminated[start + n - 1] and tr.r_task[start + n - 1] > 1.0)))
+        start += n
+    return out
+
+
+def train_offline_dataset(dataset, tr, algo: str, seed: int, run_dir, settings: NavSettings, epochs: int,
+                          memory_capacity: int = MEMORY_CAPACITY,
+                          progress: Callable[[int, int, dict], None] | None = None) -> dict:
+    """`reil train --offline` on a navigation dataset (`reil record nav`, `reil teleop nav`): each
+    episode, in order, is packed into one sequence with the demonstration the `next_demo` rule
+    gives it (`last-success`: the latest earlier successful episode, as executed - what the
+    recording agent was conditioned on), `train_offline` trains a fresh learner `epochs` passes
+    over the memory, and a navigation run directory is written (protocol "offline"), which
+    `reil eval` evaluates and `reil teleop nav` / `reil record nav --run-dir` continue."""
+    from reil.data.dataset import DatasetError
+
+    (task,) = parse_tasks(str(tr.meta["reil"].get("task")))
+    if epochs < 0:
+        raise ValueError(f"--epochs must be >= 0, got {epochs}")
+    episodes = dataset_episodes(dataset, tr)
+    longest = max(len(rec["action"]) for rec, _ in episodes)
+    if longest > settings.max_steps:
+        raise DatasetError(f"dataset {dataset!r} has an episode of {longest} steps; sequences hold {settings.max_steps}")
+    spec = run_spec([task], algo, seed, settings, protocol="offline",
+                    memory_capacity=max(memory_capacity, len(episodes)), dataset=str(dataset), epochs=int(epochs))
+    run = NavRun(create_run(run_dir, spec))
+    memory, demo = run.memory, None
+    for rec, success in episodes:
+        memory = sequence_memory_add(memory, pack_sequence(demo, rec, settings.seq_len))
+        demo = next_demo(settings, demo, rec, success)
+    learner, state, wall_s = train_offline(algo, memory, epochs, seed, settings, progress=progress)
+    if not all_finite(state.actor):
+        run.rd.close()
+        raise ValueError(f"a loss became NaN/inf during {epochs} offline epochs; no checkpoint written")
+    run.state, run.memory, run.demos[task] = state, memory, demo
+    updates = offline_updates(learner, len(episodes), epochs)
+    run.counters.update({"episodes": len(episodes), "env_steps": len(tr), "supervised_steps": int(tr.f_demo.sum()),
+                         "wall_time_s": wall_s, "offline_epochs": int(epochs), "offline_updates": int(updates)})
+    run.checkpoint()
+    summary = {"task": run.run["task"], "algo": algo, "seed": int(seed), "protocol": "offline", "dataset": str(dataset),
+               "episodes": len(episodes), "successes": sum(s for _, s in episodes), "rows": len(tr),
+               "supervised_steps": int(tr.f_demo.sum()), "epochs": int(epochs), "updates": int(updates),
+               "demo_len": demo_len(demo) if demo is not None else -1, "wall_time_s": round(wall_s, 3),
+               "run_dir": str(run.rd.path)}
+    run.rd.write_summary(summary)
+    run.rd.close()
+    return summary
+
+
+# ---------------------------------------------------------------------- evaluation
+def evaluate(learner: SequenceLearner, state, tasks: Sequence[str], n_episodes: int, seed: int = 0,
+             settings: NavSettings | None = None, demos: dict | None = None,
+             on_episode: Callable[[Episode], None] | None = None) -> list[dict]:
+    """Episodes of a fixed policy with the supervisor watching (it still takes over; labels on
+    agent steps give the action error), resets `eval_episode_seed(seed, i)`. Conditioned on
+    `demos[task]` where given, then on its own latest successful episode ("last-success").
+    `on_episode` sees each finished `Episode` (its steps), for figures beyond the rows."""
+    settings = settings or NavSettings()
+    tasks = tuple(tasks)
+    envs = {t: make_env(t) for t in dict.fromkeys(tasks)}
+    demos = dict(demos or {})
+    sup = make_supervisor()
+    policy = learner.policy(state, capacity=settings.seq_len)
+    rows = []
+    try:
+        for i in range(n_episodes):
+            task = tasks[i % len(tasks)]
+            demo = None if settings.demo == "none" else demos.get(task)
+            agent = SequenceAgent(policy, demo)
+            ep = run_episode(envs[task], agent, sup, seed=eval_episode_seed(seed, i), max_steps=settings.max_steps,
+                             on_step=agent.observe, keep_info=True)
+            if on_episode is not None:
+                on_episode(ep)
+            row = episode_row(ep, i, task, agent)
+            if settings.demo == "last-success" and row["success"]:
+                demos[task] = as_demo(episode_record(ep))
+            rows.append(row)
+    finally:
+        for e in envs.values():
+            e.close()
+    return rows
+
+
+def evaluate_run(rd: RunDir, episodes: int = 10, seed: int = 0) -> dict:
+    """`reil eval` of a navigation run directory (any producer): `evaluate` of its checkpointed
+    learner, conditioned on its checkpointed demonstrations, the run's tasks alternating.
+    Reads the directory only."""
+    from reil.metrics.nav import METRICS, summarize
+
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if "nav" not in rd.run:
+        raise RunDirError(f"{rd.path} holds navigation task {rd.run.get('task')!r} but no sequence learner "
+                          "(no `nav` block in run.json)")
+    if not rd.checkpoint_path.exists():
+        raise RunDirError(f"no checkpoint in {rd.path} (the run stopped before its first episode ended)")
+    run = NavRun(rd, resume=False)
+    rows = evaluate(run.learner, run.state, run.tasks, episodes, seed, run.settings, demos=run.demos)
+    summary = summarize(rows)
+    return {"run_dir": str(rd.path), "task": run.run["task"], "algo": run.algo, "protocol": run.protocol,
+            "episodes": episodes, "trained_episodes": int(run.counters.get("episodes", 0)),
+            "trained_env_steps": int(run.counters.get("env_steps", 0)),
+            **{k: _finite(summary[k]["mean"]) for k in METRICS},
+            "std": {k: _finite(summary[k]["std"]) for k in METRICS},
+            "successes": sum(r["success"] for r in rows), "failures": sum(r["failure"] is not None for r in rows),
+            "episode_lengths": [int(r["episode_length"]) for r in rows]}
+
+
+# ---------------------------------------------------------------------- task queue
+class _SwitchWhenDone(gym.Wrapper):
+    """Ends the episode (truncated) once the agent's `P(f_tf)` for the executed step exceeds the
+    threshold or the supervisor signals `f_s`, and says which fired."""
+
+    def __init__(self, env, agent, supervisor, threshold: float):
+        super().__init__(env)
+        self.agent, self.sup, self.threshold = agent, supervisor, threshold
+        self.fired: str | None = None
+
+    def reset(self, **kw):
+        self.fired = None
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if getattr(self.agent, "last_p_tf", 0.0) > self.threshold:
+            self.fired = "f_tf"
+        elif self.sup.task_done(obs, info):
+            self.fired = "f_s"
+        return obs, r, term, trunc or self.fired is not None, info
+
+
+def run_task_queue(queue: Sequence[tuple[str, object, dict | None]], agent, supervisor, *, seed: int = 0,
+                   max_steps: int = MAX_STEPS, threshold: float = TF_THRESHOLD) -> list[dict]:
+    """Run the tasks of `queue` (`(name, env, demo)` each) in order with one agent (resets
+    `queue_episode_seed(seed, i)`): each task's demonstration is given to the agent
+    (`agent.demo`, read by `SequenceAgent.reset`), and the next task starts as soon as the agent
+    raises `f_tf` (`P > threshold`) or the supervisor signals `f_s`. A task that ends otherwise
+    (failure, time limit) is reported with `switched_by=None`, and the queue still moves on.
+    `agent.observe` is called per step when the agent has one."""
+    out = []
+    for i, (name, env, demo) in enumerate(queue):
+        if hasattr(agent, "demo"):
+            agent.demo = demo
+        wrapped = _SwitchWhenDone(env, agent, supervisor, threshold)
+
+        ep = run_episode(wrapped, agent, supervisor, seed=queue_episode_seed(seed, i), max_steps=max_steps,
+                         on_step=getattr(agent, "observe", None), keep_info=True)
+        last = ep.steps[-1]
+        out.append({"index": i, "task": name, "steps": len(ep), "switched_by": wrapped.fired,
+                    "success": bool(last.info.get("success", False)), "failure": last.info.get("failure") or None,
+                    "supervised_steps": ep.supervised_steps})
+    return out
+
+
+def queue_run(run: NavRun, queue: Sequence[str], *, seed: int = 0, threshold: float = TF_THRESHOLD) -> list[dict]:
+    """`reil run --tasks`: the run's agent on the queue, each task with the run's demonstration of
+    it (none for a task the run never did)."""
+    envs = {t: make_env(t) for t in dict.fromkeys(queue)}
+    agent = SequenceAgent(run.learner.policy(run.state, capacity=run.settings.seq_len))
+    try:
+        return run_task_queue([(t, envs[t], run.demos.get(t)) for t in queue], agent, make_supervisor(),
+                              seed=seed, max_steps=run.settings.max_steps, threshold=threshold)
+    finally:
+        for e in envs.values():
+            e.close()
+
+
+# ---------------------------------------------------------------------- command-line options
+# The navigation learner's options, the same in every command that makes a navigation learner
+# (`reil train nav-oa|nav-th`, `reil train --offline`, `reil teleop nav`, `reil record nav-oa`,
+# `reil bench nav`, `reil run --tasks`): a preset (`PRESETS`), a flag per size, and
+# `--set KEY=VALUE` for every other `NavSettings` or `ReILConfig` field. Here, below the
+# commands and the benchmark, so that both build them from the settings they describe.
+SIZE_FLAGS = ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode",
+              "chunk_blocks", "length_buckets")
+
+
+def add_nav_options(p, *, preset: str, demos=None, with_set: bool = False, preset_help: str | None = None) -> None:
+    """`--preset` (default `preset`), the size flags (unset: the preset's) and `--demo`;
+    `with_set`: also `--set` (commands that have no `--set` of their own)."""
+    g = p.add_argument_group("navigation learner (a new run; a resumed run directory keeps its own)")
+    g.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help=f"model sizes: the paper's or the CPU ones of docs/results/nav (unset: {preset_help or preset})")
+    p.set_defaults(nav_default_preset=preset)
+    g.add_argument("--latent", type=int, default=None, help="latent width (paper 100, cpu 16)")
+    g.add_argument("--tc-length", type=int, default=None, help="TCBlock length (paper 75, cpu 8)")
+    g.add_argument("--tc-filters", type=int, default=None, help="TCBlock filters (paper 30, cpu 8)")
+    g.add_argument("--critic-hidden", type=int, default=None, help="critic head width (paper 100, cpu 16)")
+    g.add_argument("--batch-size", type=int, default=None, help="sequences per minibatch (paper 32, cpu 8)")
+    g.add_argument("--epochs-per-episode", type=int, default=None, help="passes over the memory after an episode (10)")
+    g.add_argument("--chunk-blocks", type=int, default=None, help="TD3 blocks per compiled training call (paper 4, cpu 1)")
+    g.add_argument("--length-buckets", type=int, default=None,
+                   help="updates skip the padding after a minibatch's longest sequence, cut to one of this many "
+                        "lengths (1: never; docs/snail.md)")
+    g.add_argument("--demo", choices=tuple(demos or DEMO_CHOICES), default=None,
+                   help="what conditions an episode (reil.protocols.nav; default last-success)")
+    if with_set:
+        g.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="any NavSettings or ReILConfig field, e.g. --set alpha=0.1 --set max_steps=40")
+
+
+def nav_settings(args, default_preset: str | None = None, **fixed):
+    """The `NavSettings` the options name: the preset (`--preset`, else `default_preset`, else the
+    command's), then `--set`, then the size flags and `fixed`."""
+    from reil.errors import UserError, parse_overrides
+
+    over = parse_overrides(getattr(args, "set", None))
+    for name in (*SIZE_FLAGS, "demo"):
+        v = getattr(args, name, None)
+        if v is not None:
+            over[name] = v
+    try:
+        return NavSettings.from_preset(args.preset or default_preset or args.nav_default_preset,
+                                       **{**over, **fixed})
+    except (TypeError, ValueError) as e:
+        raise UserError(str(e)) from None
+
+
+def given_nav_options(args) -> list[str]:
+    """The navigation options given on the command line (a resumed run refuses them)."""
+    names = ["preset", *SIZE_FLAGS, "demo"]
+    return [f"--{n.replace('_', '-')}" for n in names if getattr(args, n, None) is not None]
+
+
+__all__ = ["NAV_ENVS", "PRESETS", "NavSettings", "NavRun", "SequenceAgent", "make_learner", "make_env",
+           "make_supervisor", "parse_tasks", "task_name", "episode_record", "as_demo", "next_demo", "nav_metrics",
+           "episode_row", "expert_demo", "supervisor_record", "expert_memory", "pad_demo", "unpad_demo", "run_spec",
+           "create_run", "online_run_dir", "open_session_run", "is_nav_run", "run_online", "merge_memories",
+           "train_offline", "train_offline_dataset", "evaluate", "evaluate_run", "run_task_queue", "queue_run",
+           "TF_THRESHOLD", "TEACHABLE_DEMOS", "MEMORY_CAPACITY", "add_nav_options", "nav_settings",
+           "given_nav_options"]
