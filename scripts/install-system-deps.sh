@@ -4,6 +4,10 @@
 # Idempotent; skips quietly where apt-get is absent or everything is installed.
 set -euo pipefail
 PKGS="libegl1 libgl1 libopengl0 libgles2 libegl-mesa0 libgl1-mesa-dri"
+# --venv: also what `python3 -m venv` needs on a stock Debian/Ubuntu Python (scripts/venv.sh)
+if [ "${1:-}" = "--venv" ]; then
+  PKGS="$PKGS python$(python3 -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')-venv"
+fi
 missing=""
 for p in $PKGS; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
 if [ -z "$missing" ]; then exit 0; fi

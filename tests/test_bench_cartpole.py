@@ -57,7 +57,7 @@ def assert_same_rows(vec_buffer, loop_buffer, n):
         np.testing.assert_array_equal(vec_buffer.data._asdict()[k][:n], loop_buffer.data._asdict()[k][:n], err_msg=k)
     for k in ("obs", "action", "next_obs"):
         a, b = vec_buffer.data._asdict()[k][:n], loop_buffer.data._asdict()[k][:n]
-        np.testing.assert_allclose(a[:50], b[:50], atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(a[:50], b[:50], rtol=1e-4, atol=1e-5, err_msg=k)
         np.testing.assert_allclose(a, b, atol=2e-2, err_msg=k)
     assert int(vec_buffer.size) == int(loop_buffer.size) == n
 

@@ -193,6 +193,10 @@ def run(args) -> dict:
             "seeds": len(seeds), "reused": sorted(reused),
             "algos": {a: {k: summary[a][k] for k in ("success", "n", "supervised_mean", "supervised_std",
                                                       "env_steps_mean")} for a in algos},
+            # every run's own counts, successful or not: `--seeds 1 --first-seed S` prints those of
+            # `reil train cartpole --seed S`
+            "runs": [{k: r[k] for k in ("algo", "seed", "success", "supervised_steps", "env_steps", "episodes")}
+                     for r in runs],
             "timing": {r["algo"]: {k: r[k] for k in ("compile_s", "run_s", "steps_run")} for r in results},
             "files": files}
 

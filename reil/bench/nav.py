@@ -79,7 +79,8 @@ def add_arguments(p) -> None:
     p.add_argument("--episodes", type=int, default=100, help="online episodes per run (SPEC 4: 100)")
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--out", default="docs/results/nav")
+    p.add_argument("--out", default="runs/bench/nav", help="output directory (the committed tables were written "
+                   "to docs/results/nav/... with an explicit --out)")
     p.add_argument("--offline-epochs", type=int, default=100, help="offline: passes over the pooled online data")
     p.add_argument("--eval-episodes", type=int, default=20, help="offline: evaluation episodes per algorithm")
     from reil.protocols.nav import add_nav_options
