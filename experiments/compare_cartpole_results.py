@@ -2,7 +2,7 @@
 """Compare two `reil bench cartpole` results folders algorithm by algorithm - e.g. the table
 and a diagnostic made with another supervisor rule or expert, which do not merge into one table.
 
-    python experiments/compare_cartpole_results.py docs/results/cartpole docs/results/cartpole/diagnostics/reil-expert-s2
+    python experiments/compare_cartpole_results.py docs/results/cartpole docs/results/cartpole/archive/reil-expert-s2
 
 Prints JSON: for every algorithm in both (on the seeds both ran), success counts, supervised
 steps mean (std) and median over successful runs, mean episodes, Welch's t-test B against A, and

@@ -291,7 +291,7 @@ def test_a_results_file_from_before_experts_were_recorded_had_the_first_expert(t
     # with that one only, and their table says it is not the shipped expert
     from reil.supervisors.cartpole import FIRST_EXPERT
 
-    first = Path(__file__).parents[1] / "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack"
+    first = Path(__file__).parents[1] / "tests/fixtures/first-expert.msgpack"
     assert expert_record(first)["sha256"] == FIRST_EXPERT["sha256"] != expert_record()["sha256"]
     out = tmp_path / "out"
     bench.run(_bench_args(out, "--algos", "hg-dagger", "--expert", str(first)))

@@ -145,7 +145,7 @@ def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
     assert rd.run["supervisor"] == {"d_good": "spec", "handback": 1.0, "expert": expert_record()}
     other = tmp_path / "experts" / "first.msgpack"
     other.parent.mkdir()
-    first = Path(__file__).parents[1] / "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack"
+    first = Path(__file__).parents[1] / "tests/fixtures/first-expert.msgpack"
     for suffix in (".msgpack", ".json"):
         shutil.copy(first.with_suffix(suffix), other.with_suffix(suffix))
     rd = new_run("cartpole", "reil", 0, tmp_path / "first", FAST, budget=400, supervisor={"d_good": "paper"},

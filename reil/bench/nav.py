@@ -632,4 +632,7 @@ def write_results(runs: list[dict], meta: dict, out: Path, figures: bool = True)
     if figures:
         name = {"oa": "Obstacle avoidance", "th": "Target hitting"}.get(meta["task"], meta["task"])
         figure(runs, out / FIGURE_FILE, f"{name} results")
+        from reil.bench.figures import nav_figure
+
+        nav_figure(result, out)  # per-episode supervised steps and length, the paper's values beside
     return result

@@ -2,13 +2,14 @@
 "Simulated Cartpole Results", Welch t-tests) and the figure "supervised steps vs performance".
 
 Statistics, as in the paper's table: supervised steps of the *successful* runs only, mean and
-sample standard deviation (ddof=1; the paper does not say which), and the success count.
+sample standard deviation (ddof=1; the paper does not say which), and the success count. Beside
+them, robust to the few runs that need thousands: the interquartile mean (IQM) of the same
+samples with a 95% percentile bootstrap confidence interval (`iqm`, `iqm_ci`).
 """
 from __future__ import annotations
 
 import itertools
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,9 @@ RESULTS_FILE = "results.json"
 TABLE_FILE = "table.md"
 FIGURE_FILE = "supervised_vs_performance.png"
 MOVING_AVERAGE = 10  # episodes, as the paper's Fig. "Simulation results"
+IQM_CONFIDENCE = 0.95
+IQM_RESAMPLES = 10_000
+IQM_SEED = 0  # the bootstrap's resampling seed: the same file gives the same interval
 
 # Paper Table "Simulated Cartpole Results" (SPEC 3): mean, std of supervised steps over successful
 # runs, successes, runs.
@@ -44,6 +48,33 @@ def _mean_std(x) -> tuple[float | None, float | None]:
     return float(x.mean()), (float(x.std(ddof=1)) if len(x) > 1 else None)
 
 
+def iqm(x) -> float | None:
+    """Interquartile mean: the mean of the middle half, `scipy.stats.trim_mean(x, 0.25)` (as
+    rliable; with n not a multiple of 4, floor(n/4) values are cut at each end)."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    return float(stats.trim_mean(x, 0.25)) if len(x) else None
+
+
+def iqm_ci(x, confidence: float = IQM_CONFIDENCE, n_resamples: int = IQM_RESAMPLES,
+           seed: int = IQM_SEED) -> tuple[float, float] | None:
+    """Percentile bootstrap confidence interval of `iqm(x)` (`scipy.stats.bootstrap`,
+    `method="percentile"`: BCa's jackknife breaks down on the constant or tiny samples a table
+    can hold); None for fewer than two values."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return None
+    if np.ptp(x) == 0:  # every resample has the same IQM
+        return float(x[0]), float(x[0])
+    res = stats.bootstrap((x,), lambda a, axis: stats.trim_mean(a, 0.25, axis=axis), vectorized=True,
+                          method="percentile", confidence_level=confidence, n_resamples=n_resamples,
+                          rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
 def supervised_in_full_episodes(run: dict, limit: int = MAX_EPISODE_STEPS) -> int | None:
     """Supervised steps of `run` spent in episodes that lasted the whole episode limit.
 
@@ -60,8 +91,9 @@ def supervised_in_full_episodes(run: dict, limit: int = MAX_EPISODE_STEPS) -> in
 
 def summary(runs: list[dict]) -> dict:
     """Per algorithm: success count, runs, supervised steps mean/std over successful runs, and
-    environment steps / episodes of those runs, and how many of those supervised steps fell in
-    full-length episodes (`supervised_in_full_episodes`)."""
+    environment steps / episodes of those runs, how many of those supervised steps fell in
+    full-length episodes (`supervised_in_full_episodes`), and their IQM with its bootstrap
+    interval (`supervised_iqm`, `supervised_iqm_ci95` as [low, high]; None below two successes)."""
     out = {}
     for a in _algos(runs):
         rs = [r for r in runs if r["algo"] == a]
@@ -71,10 +103,14 @@ def summary(runs: list[dict]) -> dict:
         epm, _ = _mean_std([r["episodes"] for r in ok])
         full = [supervised_in_full_episodes(r) for r in ok]
         fm, _ = _mean_std(full) if None not in full else (None, None)
+        sup = [r["supervised_steps"] for r in ok]
+        ci = iqm_ci(sup)
         out[a] = {"success": len(ok), "n": len(rs), "supervised_mean": _round(m), "supervised_std": _round(s),
                   "env_steps_mean": _round(em), "episodes_mean": _round(epm),
                   "env_steps_max": max((r["env_steps"] for r in ok), default=None),
-                  "supervised_in_full_episodes_mean": _round(fm)}
+                  "supervised_in_full_episodes_mean": _round(fm),
+                  "supervised_iqm": _round(iqm(sup)),
+                  "supervised_iqm_ci95": None if ci is None else [_round(v) for v in ci]}
     return out
 
 
@@ -127,25 +163,32 @@ def table_md(runs: list[dict], meta: dict) -> str:
              *_protocol_note(meta),
              "Supervised steps, environment steps and episodes: mean (std, ddof=1) over successful runs. "
              "Paper: Table \"Simulated Cartpole Results\".", "",
-             "| algorithm | supervised steps (ours) | success (ours) | supervised steps (paper) | success (paper) "
+             "| algorithm | supervised steps (ours) | supervised steps, IQM [95% CI] (ours) | success (ours) "
+             "| supervised steps (paper) | success (paper) "
              f"| env steps, mean (ours) | episodes, mean (ours) | of the supervised steps: in {MAX_EPISODE_STEPS}-step episodes (ours) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|"]
     for a, v in s.items():
         paper = PAPER.get(a)
-        lines.append(f"| {LABELS.get(a, a)} | {_fmt_ms(v['supervised_mean'], v['supervised_std'])} | {v['success']}/{v['n']} "
+        lines.append(f"| {LABELS.get(a, a)} | {_fmt_ms(v['supervised_mean'], v['supervised_std'])} "
+                     f"| {_fmt_iqm(v['supervised_iqm'], v['supervised_iqm_ci95'])} | {v['success']}/{v['n']} "
                      f"| {_fmt_ms(*paper[:2]) if paper else '-'} | {f'{paper[2]}/{paper[3]}' if paper else '-'} "
                      f"| {_fmt(v['env_steps_mean'])} | {_fmt(v['episodes_mean'])} "
                      f"| {_fmt(v['supervised_in_full_episodes_mean'])} |")
     lines += ["", f"The last column: supervised steps spent in episodes that lasted all {MAX_EPISODE_STEPS} steps but "
               "were not a success (the supervisor took over on the way), mean over successful runs; the rest fell "
-              "in shorter episodes.", ""]
+              "in shorter episodes.", "",
+              "IQM: interquartile mean of the supervised steps of successful runs (`scipy.stats.trim_mean(x, 0.25)`), "
+              f"{IQM_CONFIDENCE:.0%} percentile bootstrap confidence interval (`scipy.stats.bootstrap`, "
+              f"{IQM_RESAMPLES:,} resamples, seed {IQM_SEED}).", ""]
     lines += ["Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
               "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
     for t in tests:
         lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
                      f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
-    lines += ["", f"Figure: `{FIGURE_FILE}` (x: cumulative supervised steps at the end of each episode; y: episode "
-              f"length, moving average over {MOVING_AVERAGE} episodes; mean over the seeds of each algorithm).", ""]
+    lines += ["", f"Figure: `{FIGURE_FILE}`. Left: episode length against cumulative supervised steps, median over "
+              "the seeds of each algorithm with the interquartile band (a run that has ended keeps its last episode "
+              "length), a marker where each run succeeds, the paper's mean as a dashed line. Right: supervised steps "
+              "to success of every run, failed runs apart, with our IQM and its CI beside the paper's mean and std.", ""]
     return "\n".join(lines)
 
 
@@ -160,47 +203,11 @@ def performance_curve(run: dict, n: int = MOVING_AVERAGE) -> tuple[np.ndarray, n
     return x, (c[k] - c[lo]) / (k - lo)
 
 
-def mean_curve(runs: list[dict], grid: np.ndarray) -> np.ndarray:
-    """Mean over runs of each run's curve on a common x grid (step interpolation: the value of the
-    last episode ended at or before x; a finished run keeps its final value)."""
-    ys = []
-    for r in runs:
-        x, y = performance_curve(r)
-        if len(x) == 0:
-            continue
-        idx = np.searchsorted(x, grid, side="right") - 1
-        ys.append(np.where(idx >= 0, y[np.clip(idx, 0, None)], np.nan))
-    if not ys:
-        return np.full_like(grid, np.nan)
-    with warnings.catch_warnings():  # x before any run's first episode end: NaN, not a warning
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(np.stack(ys), axis=0)
-
-
 def plot(path: Path, runs: list[dict]) -> None:
-    import matplotlib
+    """The figure `FIGURE_FILE` (`reil.bench.figures.cartpole_figure`)."""
+    from reil.bench.figures import cartpole_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.png")
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-    xmax = max((sum(r["episode_supervised_steps"]) for r in runs), default=1)
-    grid = np.linspace(0, max(xmax, 1), 400)
-    for a in _algos(runs):
-        rs = [r for r in runs if r["algo"] == a]
-        ax.plot(grid, mean_curve(rs, grid), label=f"{LABELS.get(a, a)} ({len(rs)} seeds)")
-    ax.set_xlabel("supervised steps")
-    ax.set_ylabel(f"episode length (moving average, {MOVING_AVERAGE} episodes)")
-    ax.set_title("Simulated CartPole: supervised steps vs agent performance")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
+    cartpole_figure(path, runs)
 
 
 def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
@@ -236,6 +243,12 @@ def _round(v, nd: int = 3):
 
 def _fmt(v, nd: int = 1) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
+
+
+def _fmt_iqm(m, ci) -> str:
+    if m is None:
+        return "-"
+    return f"{m:.1f} [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else f"{m:.1f}"
 
 
 def _fmt_ms(m, s) -> str:

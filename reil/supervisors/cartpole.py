@@ -85,9 +85,9 @@ def expert_record(path: str | Path | None = None) -> dict:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
-# Results written before experts were recorded (up to 2026-12-15) all had the first shipped
-# expert, `reil expert train cartpole --seed 0`; it is kept where the diagnostics keep experts.
-FIRST_EXPERT = {"path": "docs/results/cartpole/diagnostics/experts/expert-s0.msgpack (shipped until 2026-12-15)",
+# Results written before experts were recorded (up to 2026-12-15; the archived diagnostics) all had
+# the first shipped expert, `reil expert train cartpole --seed 0`; its checkpoint is a test fixture.
+FIRST_EXPERT = {"path": "tests/fixtures/first-expert.msgpack (shipped until 2026-12-15)",
                 "sha256": "45947e112d18a72eb7259fedfbba45f7f71dce86e6256fec31de15bbf6eac86a"}
 
 
@@ -111,8 +111,23 @@ def supervisor_record(rule: dict | None = None, expert: str | Path | None = None
     shipped one). A bad rule or a missing checkpoint is a clear error, before anything is written."""
     rule = {**SPEC_RULE, **(rule or {})}
     make_d_good(**rule)
-    return {"d_good": rule["d_good"], "handback": float(rule["handback"]),
-            "expert": expert_record(Path(expert).resolve() if expert is not None else None)}
+    record = {"d_good": rule["d_good"], "handback": float(rule["handback"]),
+              "expert": expert_record(Path(expert).resolve() if expert is not None else None)}
+    check_expert(record["expert"]["path"])
+    return record
+
+
+def check_expert(path: str | Path) -> None:
+    """The checkpoint at `path` loads and maps a CartPole state to one action in [-1, 1] shape:
+    a ValueError line otherwise (a file that is no policy, or another task's)."""
+    policy = ExpertPolicy(path)  # a corrupt file or missing metadata: its own ValueError / FileNotFoundError
+    try:
+        action = policy(np.zeros(4, np.float32))
+    except Exception as e:  # noqa: BLE001 - any failure to act means the checkpoint is not a CartPole policy
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise ValueError(f"expert checkpoint {path} does not act on CartPole's 4 state variables: {first}") from None
+    if np.shape(action) != (1,) or not np.all(np.isfinite(action)):
+        raise ValueError(f"expert checkpoint {path} must give one finite action per CartPole state, got {action!r}")
 
 
 def run_supervisor(record: dict | None, expert: str | Path | None = None) -> "DGoodSupervisor":
