@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from reil.bench import figures, report
+from reil.bench import nav as bench_nav
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -61,9 +62,9 @@ def test_summary_adds_iqm_of_successful_runs_and_keeps_the_old_keys():
 def test_a_finished_run_holds_its_last_episode_length():
     run = _run("reil", 0, [12, 40, 3000], [5, 3, 0], True)
     # episodes end at cumulative supervised steps 5, 8, 8: at 8 the last of them, the 3000-step success
-    y = figures.length_at(run, np.array([0, 4, 5, 7, 8, 100]))
+    y = report.length_at(run, np.array([0, 4, 5, 7, 8, 100]))
     assert np.isnan(y[:2]).all() and y[2:].tolist() == [12, 12, 3000, 3000]
-    q = figures.quartile_curves(_cartpole_runs()[3:], np.array([3.0, 4.0, 100.0]))
+    q = report.quartile_curves(_cartpole_runs()[3:], np.array([3.0, 4.0, 100.0]))
     # at 3 only seed 1 has ended an episode (18); at 4 seed 0 has succeeded (3000, 18); at 100 the failed
     # run holds its last episode's 8 beside two successes
     assert q[1].tolist() == [18.0, 1509.0, 3000.0]
@@ -101,12 +102,12 @@ def _nav_result():
 
 def test_nav_figure_of_an_offline_table_plots_its_evaluation_episodes(tmp_path):
     result = _nav_result()
-    rows = figures.nav_runs(result)
+    rows = bench_nav.nav_runs(result)
     assert [(r["algo"], r["mode"], len(r["episodes"])) for r in rows] == [("reil", "offline", 4),
                                                                            ("hg-dagger", "offline", 4)]
     (tmp_path / report.RESULTS_FILE).write_text(json.dumps(result))
     assert figures.main(["nav", str(tmp_path)]) == 0
     assert (tmp_path / figures.NAV_FIGURE_FILE).read_bytes()[:8] == PNG
     online = {**result, "meta": {**result["meta"], "mode": "online"}}
-    assert {r["mode"] for r in figures.nav_runs(online)} == {"online"}
-    assert figures.nav_figure(online, tmp_path / "online.png").read_bytes()[:8] == PNG
+    assert {r["mode"] for r in bench_nav.nav_runs(online)} == {"online"}
+    assert bench_nav.nav_figure(online, tmp_path / "online.png").read_bytes()[:8] == PNG

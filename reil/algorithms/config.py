@@ -13,8 +13,16 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
+from typing import Literal, get_args
 
+from reil.algorithms.fields import coerce_fields, field_types
 from reil.algorithms.flags import check_r_int
+from reil.errors import ALGO_KEY
+
+Activation = Literal["silu", "relu", "tanh", "elu"]
+NoiseForm = Literal["additive", "mixture"]
+ACTIVATIONS = get_args(Activation)
+NOISE_FORMS = get_args(NoiseForm)
 
 
 @dataclass(frozen=True)
@@ -28,11 +36,11 @@ class ReILConfig:
     """Train twin critics and put `alpha * Q` in the actor objective (False: pure BC)."""
     bc: bool = True
     """Behaviour-cloning term `(f_demo + beta (1 - f_demo)) ||pi(s) - a||^2` in the actor loss."""
-    reward: str = "reil"
+    reward: Literal["reil", "iarl"] = "reil"
     """'reil': `(1-Omega_int) R_task + Omega_int r_int`; 'iarl': `1 - f_demo`."""
     use_omega_int: bool = True
     """Stop bootstrapping at the last agent step before a take-over (False for IARL)."""
-    sample_from: str = "all"
+    sample_from: Literal["all", "supervisor"] = "all"
     """'all' rows of the replay memory, or 'supervisor' rows only (HG-DAgger's data set)."""
     pretrain_demo_steps: int = 0
     """Whole-task supervisor demonstration steps collected before IIL begins (`-pretrained`)."""
@@ -40,44 +48,58 @@ class ReILConfig:
     """BC updates on those demonstrations before IIL begins."""
     # --- paper hyper-parameters ------------------------------------------------------
     actor_lr: float = 1e-6
+    """Actor Adam learning rate, in (0, 1)."""
     actor_weight_decay: float = 1e-4
+    """Actor L2 weight decay (added to the gradient, as PyTorch Adam's), >= 0."""
     critic_lr: float = 1e-4
+    """Critic Adam learning rate, in (0, 1)."""
     gamma: float = 0.99
+    """Discount factor, in (0, 1)."""
     tau: float = 0.005
+    """Polyak rate of the target networks, in (0, 1]."""
     target_noise: float = 0.2
+    """TD3 target-policy smoothing noise scale (its form: `target_noise_form`), >= 0."""
     target_noise_clip: float = 0.5
+    """TD3 clip of the target-policy noise, >= 0."""
     policy_delay: int = 2
     """Actor and target networks move once every `policy_delay` critic updates (TD3's U/P)."""
     alpha: float = 0.05
+    """Weight of `Q(s, pi(s))` in the actor objective, >= 0."""
     beta: float = 0.1
+    """BC weight of agent-driven rows (supervisor rows weigh 1), in [0, 1]."""
     batch_size: int = 24
+    """Rows per minibatch, >= 1."""
     updates_per_step: int = 50
     """U/S: learner updates after each environment step (online, CartPole)."""
     epochs_per_episode: int = 0
     """Updates between episodes, in passes over the memory (navigation); 0 = off."""
     r_int: float = 1.0
+    """Reward of the step before a take-over; must satisfy `r_int < min(R_task)/(1-gamma)`."""
     r_task_min: float = 1.0
     """`min(R_task)` of the environment, for the constraint `r_int < min(R_task)/(1-gamma)`."""
     # --- networks and data -----------------------------------------------------------
     hidden: tuple[int, ...] = (100, 100)
-    activation: str = "silu"
-    squash: str = "tanh"
+    """Hidden layer widths of the actor and of each critic, e.g. [64,64]."""
+    activation: Activation = "silu"
+    """Hidden-layer activation."""
+    squash: Literal["tanh", "clip"] = "tanh"
     """'tanh' squashes the actor output to the action bounds; 'clip' clips a linear output."""
     exploration_noise: float = 0.2
     """Exploration noise scale on agent and supervisor actions alike (reference runs); its form
     is `exploration_noise_form`."""
     buffer_capacity: int = 60_000
+    """Rows of the replay memory (a ring), >= batch_size; bounded by `reil.data.buffer.MEMORY_LIMIT_BYTES`."""
     # --- the authors' experiment code where it reads the paper otherwise (diagnostics) ----
     # SPEC 3 / TD3 by default. `AUTHORS_CODE` below sets all four as `ruke1ire/iil-cartpole`
     # (the paper's CartPole code: `model.py`, `trainer.py`, `algorithms.py`) has them.
-    exploration_noise_form: str = "additive"
+    exploration_noise_form: NoiseForm = "additive"
     """'additive': `clip(a + noise * N(0, 1) * half range)`; 'mixture': `(1 - noise) a + noise *
     U(low, high)`, one draw per step (the authors' `NNActor.forward(noise=...)`)."""
-    target_noise_form: str = "td3"
+    target_noise_form: Literal["td3", "mixture"] = "td3"
     """'td3': `clip(pi'(s') + clip(target_noise * N(0, 1), +-target_noise_clip))`, a draw per row;
     'mixture': `(1 - target_noise) pi'(s') + target_noise * U(low, high)`, one draw per minibatch
     (the authors' `torch.rand(1)` in the target actor's forward)."""
-    twin_critic_init: str = "independent"
+    twin_critic_init: Literal["independent", "copy"] = "independent"
     """'independent' draws: TD3's twins; 'copy': the second critic starts as a copy of the first,
     as the authors' `pickle` copy does. Trained on the same rows and targets the two then stay
     equal, so `min(Q1', Q2')` is one critic."""
@@ -87,13 +109,13 @@ class ReILConfig:
     `policy_delay`-th, and the targets Polyak-averaged after every update (the authors' code)."""
 
     def __post_init__(self):
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        # every value as its field's type (`reil.algorithms.fields`): "false" is False, 2.5 no int
+        for name, value in coerce_fields(type(self), {n: getattr(self, n) for n in field_types(type(self))}).items():
+            object.__setattr__(self, name, value)
         validate(self)
 
     def replace(self, **changes) -> "ReILConfig":
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
-        if unknown:
-            raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+        coerce_fields(type(self), changes)  # unknown names: one line listing the valid ones
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -103,11 +125,7 @@ class ReILConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ReILConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
-        return cls(**d)
+        return cls(**coerce_fields(cls, d))
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -119,11 +137,8 @@ def _check(cond: bool, msg: str) -> None:
 
 
 def validate(c: ReILConfig) -> None:
-    """Out-of-range hyper-parameters raise ValueError with the offending field named."""
-    _check(c.reward in ("reil", "iarl"), f"reward must be 'reil' or 'iarl', got {c.reward!r}")
-    _check(c.sample_from in ("all", "supervisor"), f"sample_from must be 'all' or 'supervisor', got {c.sample_from!r}")
-    _check(c.squash in ("tanh", "clip"), f"squash must be 'tanh' or 'clip', got {c.squash!r}")
-    _check(c.activation in ACTIVATIONS, f"activation must be one of {sorted(ACTIVATIONS)}, got {c.activation!r}")
+    """Out-of-range hyper-parameters raise ValueError with the offending field named. Types and
+    the choices of the `Literal` fields are checked before, by `__post_init__` (`reil.algorithms.fields`)."""
     _check(c.critic or c.bc, "a learner needs a critic, a BC term, or both")
     for name in ("actor_lr", "critic_lr"):
         v = getattr(c, name)
@@ -139,13 +154,6 @@ def validate(c: ReILConfig) -> None:
     _check(c.updates_per_step >= 0, f"updates_per_step must be >= 0, got {c.updates_per_step}")
     _check(c.epochs_per_episode >= 0, f"epochs_per_episode must be >= 0, got {c.epochs_per_episode}")
     _check(c.exploration_noise >= 0.0, f"exploration_noise must be >= 0, got {c.exploration_noise}")
-    _check(c.exploration_noise_form in NOISE_FORMS,
-           f"exploration_noise_form must be one of {NOISE_FORMS}, got {c.exploration_noise_form!r}")
-    _check(c.target_noise_form in ("td3", "mixture"),
-           f"target_noise_form must be 'td3' or 'mixture', got {c.target_noise_form!r}")
-    _check(c.twin_critic_init in ("independent", "copy"),
-           f"twin_critic_init must be 'independent' or 'copy', got {c.twin_critic_init!r}")
-    _check(isinstance(c.actor_every_update, bool), f"actor_every_update must be a bool, got {c.actor_every_update!r}")
     # A mixture weight is a convex weight; each noise is checked only when it is itself a mixture
     # (a TD3 target noise of 1.5 beside mixture exploration is a legal setting).
     if c.exploration_noise_form == "mixture":
@@ -159,9 +167,6 @@ def validate(c: ReILConfig) -> None:
     if c.critic and c.reward == "reil":
         check_r_int(c.r_int, c.r_task_min, c.gamma)
 
-
-ACTIVATIONS = ("silu", "relu", "tanh", "elu")
-NOISE_FORMS = ("additive", "mixture")
 
 # The authors' CartPole experiment code (github.com/ruke1ire/iil-cartpole, read 2026-12-15) where
 # it reads the paper otherwise than SPEC 2/3 and TD3 do: `reil bench cartpole --authors-code`.
@@ -219,6 +224,14 @@ FAMILIES = (*ENV_FAMILIES, GENERAL_FAMILY)
 TD3_BC_ALPHA = 2.5  # TD3+BC's weight of the normalised Q term (Fujimoto & Gu 2021)
 
 
+def typed_overrides(overrides: dict) -> dict:
+    """Field overrides (`--set` text, a `--config` file's values, Python values) as their fields'
+    types; the algorithm is not one of them (`make_config`'s first argument, `--algo`)."""
+    if "algo" in overrides:
+        raise ValueError(ALGO_KEY)
+    return coerce_fields(ReILConfig, overrides, exclude=("algo",))
+
+
 def derive_r_int(r_task_min: float, gamma: float) -> float:
     """An `r_int` that satisfies `r_int < min(R_task)/(1-gamma)` (paper Eq. 6) with a margin of
     10% of the bound (at least 1), and is never above the worst one-step reward: a take-over
@@ -243,10 +256,7 @@ def general_config(algo: str = "reil", *, reward_bounds: tuple[float, float] | N
     alone also works (then `alpha` uses `low` only)."""
     if algo not in VARIANTS:
         raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
-    fields = {f.name for f in dataclasses.fields(ReILConfig)}
-    unknown = set(overrides) - fields
-    if unknown:
-        raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+    overrides = typed_overrides(overrides)
     if reward_bounds is not None:
         try:
             low, high = (float(b) for b in reward_bounds)
@@ -285,12 +295,9 @@ def make_config(algo: str, env_family: str = "cartpole", **overrides) -> ReILCon
         return general_config(algo, **overrides)
     if env_family not in PAPER_HPARAMS:
         raise ValueError(f"unknown environment family {env_family!r}; choose from {', '.join(FAMILIES)}")
-    fields = {f.name for f in dataclasses.fields(ReILConfig)}
-    unknown = set(overrides) - fields
-    if unknown:
-        raise ValueError(f"unknown config field(s): {', '.join(sorted(unknown))}")
+    overrides = typed_overrides(overrides)
     return ReILConfig(algo=algo, **{**PAPER_HPARAMS[env_family], **VARIANTS[algo], **overrides})
 
 
-__all__ = ["ReILConfig", "make_config", "general_config", "derive_r_int", "derive_alpha", "ALGORITHMS", "AUTHORS_CODE",
+__all__ = ["ReILConfig", "make_config", "general_config", "typed_overrides", "ACTIVATIONS", "NOISE_FORMS", "derive_r_int", "derive_alpha", "ALGORITHMS", "AUTHORS_CODE",
            "ENV_FAMILIES", "FAMILIES", "GENERAL_HPARAMS", "PAPER_HPARAMS", "VARIANTS"]

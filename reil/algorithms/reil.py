@@ -20,7 +20,7 @@ import optax
 
 from reil.algorithms import flags as F
 from reil.algorithms.config import ReILConfig
-from reil.data.buffer import Batch, ReplayBuffer, buffer_sample
+from reil.data.buffer import Batch, ReplayBuffer, buffer_sample, check_memory_size
 from reil.models.mlp import Actor, Critic
 
 
@@ -94,6 +94,9 @@ class Learner:
     act_dim: int
     low: tuple[float, ...] = (-1.0,)
     high: tuple[float, ...] = (1.0,)
+
+    def __post_init__(self):
+        check_memory_size(self.config.buffer_capacity, self.obs_dim, self.act_dim)  # before any allocation
 
     @property
     def actor_net(self) -> Actor:

@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from reil.supervisors.cartpole import SPEC_RULE
@@ -38,6 +37,8 @@ def add_arguments(p) -> None:
     p.add_argument("--budget", type=int, default=CARTPOLE.budget, help="environment steps before a run counts as failed")
     p.add_argument("--chunk", type=int, default=500, help="environment steps per compiled call (progress, early stop)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field for every algorithm")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="a JSON or YAML mapping of config fields for every algorithm (`reil config show`); --set wins")
     p.add_argument("--success-len", type=int, default=CARTPOLE.success_len,
                    help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
     p.add_argument("--resume", action="store_true",
@@ -85,6 +86,8 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
              keep_state: bool = False, d_good=None, expert=None, seed_group: int = SEED_GROUP) -> dict:
     """All `seeds` of `algo` side by side on the CartPole engine. Returns runs (one dict per
     seed), per-episode data, timings and, with `keep_state`, the final `RunState` and `StepLog`."""
+    import jax
+
     from reil.metrics.episode import cartpole_success
     from reil.protocols.cartpole import episodes_from_logs, own_steps, run_seeds
 
@@ -120,6 +123,8 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
 
 
 def _machine() -> dict:
+    import jax
+
     return {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
             "cpu_count": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(),
             "devices": [str(d) for d in jax.devices()]}
@@ -127,7 +132,8 @@ def _machine() -> dict:
 
 def run(args) -> dict:
     from reil.bench import report
-    from reil.errors import parse_overrides
+    from reil.algorithms.config import typed_overrides
+    from reil.errors import config_overrides
     from reil.supervisors.cartpole import expert_record, make_d_good
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
@@ -138,7 +144,7 @@ def run(args) -> dict:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    overrides = parse_overrides(args.set)
+    overrides = typed_overrides(config_overrides(args.config, args.set))  # typed: results.json records them
     if args.authors_code:
         from reil.algorithms.config import AUTHORS_CODE
 
@@ -146,9 +152,17 @@ def run(args) -> dict:
     supervisor = {"d_good": args.d_good, "handback": float(args.handback)}
     d_good = make_d_good(**supervisor)
     expert = expert_record(args.expert)
+    from reil.data.buffer import MEMORY_LIMIT_BYTES, row_bytes
+
     for a in algos:  # validate every name before the first long run
-        make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good, expert=args.expert,
-                      seed_group=args.seed_group)
+        p, _ = make_protocol(a, args.budget, overrides, success_len=args.success_len, d_good=d_good,
+                             expert=args.expert, seed_group=args.seed_group)
+        # an algorithm's seeds hold their replay memories side by side (one vmapped state)
+        need = len(seeds) * p.config.buffer_capacity * row_bytes(4, 1)
+        if need > MEMORY_LIMIT_BYTES:
+            raise ValueError(f"{a}: {len(seeds)} seeds x buffer_capacity={p.config.buffer_capacity} is "
+                             f"{need / 2**30:.1f} GiB of replay memory, over the limit of "
+                             f"{MEMORY_LIMIT_BYTES / 2**30:.0f} GiB (reil.data.buffer.MEMORY_LIMIT_BYTES)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

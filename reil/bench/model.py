@@ -11,13 +11,9 @@ from __future__ import annotations
 import statistics
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from reil.algorithms.config import make_config
-from reil.algorithms.sequence import SeqBatch, SequenceLearner, SequencePolicy
-from reil.models.snail import Inputs
 
 OBS_SHAPE = (30, 40, 3)
 
@@ -33,6 +29,8 @@ def add_arguments(p) -> None:
 
 
 def _median_ms(fn, repeats: int) -> float:
+    import jax
+
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -42,6 +40,13 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def run(args) -> dict:
+    # JAX and the model only here: `reil --help` builds every benchmark's parser and stays quick
+    import jax
+    import jax.numpy as jnp
+
+    from reil.algorithms.sequence import SeqBatch, SequenceLearner, SequencePolicy
+    from reil.models.snail import Inputs
+
     rng = np.random.default_rng(args.seed)
     learner = SequenceLearner(make_config("reil", "nav", batch_size=args.batch), obs_shape=OBS_SHAPE)
     state = jax.jit(learner.init)(jax.random.PRNGKey(args.seed))

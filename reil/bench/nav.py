@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reil.bench.report import NAV_FIGURE_FILE, PAPER_COLOUR, _colours, _pyplot, _save
 from reil.data.atomic import atomic_write
 
 DEFAULT_ALGOS = ("reil", "reil-only-bc", "hg-dagger")
@@ -83,7 +84,7 @@ def add_arguments(p) -> None:
                    "to docs/results/nav/... with an explicit --out)")
     p.add_argument("--offline-epochs", type=int, default=100, help="offline: passes over the pooled online data")
     p.add_argument("--eval-episodes", type=int, default=20, help="offline: evaluation episodes per algorithm")
-    from reil.protocols.nav import add_nav_options
+    from reil.protocols.nav_settings import add_nav_options
 
     add_nav_options(p, preset="paper", with_set=True)
     p.add_argument("--max-steps", type=int, default=None, help="steps per episode (the env's limit: 75)")
@@ -105,7 +106,7 @@ def add_arguments(p) -> None:
 
 
 def _settings(args):
-    from reil.protocols.nav import nav_settings
+    from reil.protocols.nav_settings import nav_settings
 
     return nav_settings(args, **({} if args.max_steps is None else {"max_steps": args.max_steps}))
 
@@ -116,7 +117,7 @@ def _is_paper_protocol(args, settings) -> bool:
 
 def _tasks(args) -> tuple[str, ...]:
     from reil.errors import UserError
-    from reil.protocols.nav import parse_tasks
+    from reil.protocols.nav_settings import parse_tasks
 
     try:
         return parse_tasks(args.task)
@@ -379,7 +380,7 @@ def merge(dirs, out: Path, figures: bool = True) -> dict:
     (mode, algorithm, seed) twice; incomplete runs stay marked as such. Sources may differ in the
     settings that only change speed (`NavSettings.SPEED_ONLY`): `meta.settings` is the first
     source's, and `merged_from` keeps each source's values of those."""
-    from reil.protocols.nav import NavSettings
+    from reil.protocols.nav_settings import NavSettings
 
     sources = []
     for d in dirs:
@@ -426,7 +427,7 @@ def _protocol(meta: dict, key: str):
     """`meta[key]` as far as it decides the results: settings without the `SPEED_ONLY` ones
     (those only change how fast a run trains, so runs that differ in them still make one table;
     each source's values are kept in `merged_from`)."""
-    from reil.protocols.nav import NavSettings
+    from reil.protocols.nav_settings import NavSettings
 
     v = meta.get(key)
     return NavSettings.protocol(v) if key == "settings" and isinstance(v, dict) else v
@@ -617,8 +618,8 @@ def figure(runs: list[dict], path: Path, title: str) -> None:
     ax[0].legend(fontsize=7)
     fig.suptitle(f"{title} (moving average n = {MOVING_AVERAGE})")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.set_dpi(110)
+    _save(fig, path)
 
 
 def write_results(runs: list[dict], meta: dict, out: Path, figures: bool = True) -> dict:
@@ -632,7 +633,90 @@ def write_results(runs: list[dict], meta: dict, out: Path, figures: bool = True)
     if figures:
         name = {"oa": "Obstacle avoidance", "th": "Target hitting"}.get(meta["task"], meta["task"])
         figure(runs, out / FIGURE_FILE, f"{name} results")
-        from reil.bench.figures import nav_figure
-
         nav_figure(result, out)  # per-episode supervised steps and length, the paper's values beside
     return result
+
+
+def nav_figure(result: dict, path: Path) -> Path:
+    """`result`: a navigation `results.json` (`reil bench nav`). Rows plotted: the table's own
+    mode, so an offline table shows its evaluation episodes. One column per algorithm; top,
+    supervised steps per episode, bottom, episode length; the paper's values (SPEC 4,
+    `reil.bench.nav.PAPER`) as dashed lines, its std of steps/ep as a band. Returns the path;
+    `path` may be the results directory (then `NAV_FIGURE_FILE` in it)."""
+    plt = _pyplot()
+    path = Path(path)
+    if path.is_dir():
+        path = path / NAV_FIGURE_FILE
+    meta = result["meta"]
+    mode = meta["mode"]
+    runs = nav_runs(result)
+    algos = list(dict.fromkeys(r["algo"] for r in runs))
+    colour = _colours(algos)
+    task = meta["task"]
+    fig, axes = plt.subplots(2, max(len(algos), 1), figsize=(4.6 * max(len(algos), 1) + 1.2, 6.8), dpi=120,
+                             sharex=True, sharey="row", squeeze=False)
+    limit = (meta.get("settings") or {}).get("max_steps")
+    for j, a in enumerate(algos):
+        top, bottom = axes[0, j], axes[1, j]
+        rs = [r for r in runs if r["algo"] == a]
+        for k, r in enumerate(rs):
+            eps = r["episodes"]
+            x = np.arange(1, len(eps) + 1)
+            ok = np.array([bool(e["success"]) for e in eps])
+            shade = colour[a] if len(rs) == 1 else plt.get_cmap("tab20")(2 * j + (k % 2))
+            for ax, key in ((top, "supervised_steps"), (bottom, "episode_length")):
+                y = np.array([np.nan if e[key] is None else e[key] for e in eps], float)
+                ax.plot(x, y, "-", color=shade, lw=0.8, alpha=0.5)
+                ax.plot(x[ok], y[ok], "o", color=shade, ms=3.5)
+                ax.plot(x[~ok], y[~ok], "x", color="red", ms=6, mew=1.5)
+                if len(eps) >= 2 * MOVING_AVERAGE:
+                    ax.plot(x, moving_average(y), color=shade, lw=2.2)
+        p = PAPER.get((task, mode, a))
+        if p is not None:
+            _paper_line(top, p[1], f"paper {p[1]:g}")
+            m, sd = p[2]
+            bottom.axhspan(m - sd, m + sd, color=PAPER_COLOUR, alpha=0.1, lw=0)
+            _paper_line(bottom, m, f"paper {m:g} (std {sd:g})")
+        if limit:
+            bottom.axhline(limit, color="0.5", ls=":", lw=1)
+        n_ok = sum(bool(e["success"]) for r in rs for e in r["episodes"])
+        n = sum(len(r["episodes"]) for r in rs)
+        seeds = ", ".join(str(r["seed"]) for r in rs)
+        top.set_title(f"{LABELS.get(a, a)}, seed {seeds}: {n_ok}/{n} episodes successful", fontsize=10)
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+            ax.xaxis.set_major_locator(plt.matplotlib.ticker.MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
+        bottom.set_xlabel("evaluation episode (after offline training)" if mode == "offline" else "online episode")
+    axes[0, 0].yaxis.set_major_locator(plt.matplotlib.ticker.MaxNLocator(integer=True))
+    axes[0, 0].set_ylabel("supervised steps per episode")
+    axes[1, 0].set_ylabel("episode length (environment steps)")
+    for row in axes:
+        hi = row[0].get_ylim()[1]
+        row[0].set_ylim(-0.03 * hi, hi)  # markers at 0 (no supervision) stay whole
+    legend = [plt.Line2D([], [], ls="", marker="o", color="0.3", ms=4, label="episode: success"),
+              plt.Line2D([], [], ls="", marker="x", color="red", ms=6, mew=1.5, label="episode: failure"),
+              plt.Line2D([], [], color="0.3", lw=2.2, label=f"trailing mean over {MOVING_AVERAGE} episodes"),
+              plt.Line2D([], [], color=PAPER_COLOUR, ls="--", lw=1.4, label="paper (band: its std)")]
+    if limit:
+        legend.append(plt.Line2D([], [], color="0.5", ls=":", lw=1, label=f"episode limit ({limit} steps)"))
+    fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8.5, frameon=False)
+    name = {"oa": "Obstacle avoidance", "th": "Target hitting"}.get(task, task)
+    what = ("evaluation episodes of the agents trained offline\non the pooled online data" if mode == "offline"
+            else "online episodes")
+    fig.suptitle(f"{name} ({task.upper()}), {what}" + ("" if meta.get("paper_protocol") else " (reduced protocol)"),
+                 fontsize=12)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.98))
+    _save(fig, path)
+    return path
+
+
+def nav_runs(result: dict) -> list[dict]:
+    """The runs `nav_figure` plots: those of the table's mode with episodes. An offline table
+    also holds the online runs its pool came from; it is about the offline evaluation."""
+    return [r for r in result["runs"] if r["mode"] == result["meta"]["mode"] and r["episodes"]]
+
+
+def _paper_line(ax, y: float, text: str) -> None:
+    ax.axhline(y, color=PAPER_COLOUR, ls="--", lw=1.4)
+    ax.annotate(text, (0.01, y), xycoords=("axes fraction", "data"), xytext=(0, 3), textcoords="offset points",
+                fontsize=8, va="bottom", bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.7})

@@ -204,9 +204,7 @@ def performance_curve(run: dict, n: int = MOVING_AVERAGE) -> tuple[np.ndarray, n
 
 
 def plot(path: Path, runs: list[dict]) -> None:
-    """The figure `FIGURE_FILE` (`reil.bench.figures.cartpole_figure`)."""
-    from reil.bench.figures import cartpole_figure
-
+    """The figure `FIGURE_FILE` (`cartpole_figure`)."""
     cartpole_figure(path, runs)
 
 
@@ -255,3 +253,162 @@ def _fmt_ms(m, s) -> str:
     if m is None:
         return "-"
     return f"{m:g} ({s:g})" if s is not None else f"{m:g}"
+
+
+# ---------------------------------------------------------------------- figures
+NAV_FIGURE_FILE = "episodes.png"
+PAPER_COLOUR = "black"
+FAILURE_COLOUR = "0.35"
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    """Through the one atomic writer: a reader never sees half a PNG, a failed write leaves no
+    temporary file."""
+    from reil.data.atomic import replacing
+
+    try:
+        with replacing(Path(path)) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        _pyplot().close(fig)
+
+
+def _colours(names) -> dict:
+    return {a: f"C{i % 10}" for i, a in enumerate(names)}
+
+
+# ---------------------------------------------------------------------- CartPole
+def length_at(run: dict, grid: np.ndarray) -> np.ndarray:
+    """Episode length of the last episode of `run` that ended at or before each cumulative
+    supervised step count in `grid` (NaN before its first episode ends). A run that has ended
+    keeps its last episode's length: for a successful run, the success length."""
+    x = np.cumsum(np.asarray(run["episode_supervised_steps"], float))
+    y = np.asarray(run["episode_lengths"], float)
+    idx = np.searchsorted(x, grid, side="right") - 1  # side right: of episodes ending at one x, the last
+    return np.where(idx >= 0, y[np.clip(idx, 0, None)], np.nan)
+
+
+def quartile_curves(runs: list[dict], grid: np.ndarray) -> np.ndarray:
+    """(3, len(grid)): 25th, 50th and 75th percentile over `runs` of `length_at`, NaN where no
+    run has ended an episode yet."""
+    ys = np.stack([length_at(r, grid) for r in runs])
+    out = np.full((3, len(grid)), np.nan)
+    some = ~np.all(np.isnan(ys), axis=0)
+    out[:, some] = np.nanpercentile(ys[:, some], [25, 50, 75], axis=0)
+    return out
+
+
+def cartpole_figure(path: Path, runs: list[dict], paper: dict | None = None) -> None:
+    """`runs` as in `results.json` (with per-episode lists); `paper`: algorithm -> (mean, std,
+    successes, runs) of supervised steps, by default the paper's table (`PAPER`)."""
+    plt = _pyplot()
+    paper = PAPER if paper is None else paper
+    algos = list(dict.fromkeys(r["algo"] for r in runs))
+    colour = _colours(algos)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(14, 5.6), dpi=120, gridspec_kw={"width_ratios": [1.25, 1]})
+
+    # x up to the last success (and the paper's means): beyond it only failed runs go on, and
+    # those are counted on the right
+    succ = [r["supervised_steps"] for r in runs if r["success"]]
+    xmax = max(succ + [v[0] for a, v in paper.items() if a in algos] + [10], default=10) * 1.08
+    grid = np.arange(0, int(xmax) + 2, dtype=float)
+    top = max((r["episode_lengths"][-1] for r in runs if r["success"] and r.get("episode_lengths")),
+              default=MAX_EPISODE_STEPS)
+    for i, a in enumerate(algos):
+        rs = [r for r in runs if r["algo"] == a and r.get("episode_lengths")]
+        if not rs:
+            continue
+        q25, q50, q75 = quartile_curves(rs, grid)
+        ax.fill_between(grid, q25, q75, color=colour[a], alpha=0.18, lw=0, step="post")
+        ax.step(grid, q50, where="post", color=colour[a], lw=2,
+                label=f"{LABELS.get(a, a)}: median of {len(rs)} runs")
+        ok = [r["supervised_steps"] for r in rs if r["success"]]
+        # one row of success markers per algorithm above the curves, where they would hide the medians
+        ax.plot(ok, np.full(len(ok), top * (1.06 + 0.045 * i)), "|", color=colour[a], ms=9, mew=1.6, clip_on=False)
+        if a in paper:
+            ax.axvline(paper[a][0], color=colour[a], ls="--", lw=1.3)
+    ax.set_xlim(0, xmax)
+    ax.set_ylim(0, top * (1.06 + 0.045 * len(algos)))
+    ax.axhline(top, color="0.6", lw=0.8, ls=":")
+    ax.plot([], [], "|", color="0.3", ms=9, mew=1.6, label="a run succeeds (one row per algorithm)")
+    ax.plot([], [], "--", color="0.3", lw=1.3, label="paper: mean supervised steps")
+    ax.fill_between([], [], [], color="0.3", alpha=0.18, lw=0, label="interquartile range over runs")
+    ax.set_xlabel("cumulative supervised steps")
+    ax.set_ylabel("length of the last finished episode (environment steps)")
+    ax.set_title("Episode length against supervision")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="center right")
+
+    for i, a in enumerate(algos):
+        rs = [r for r in runs if r["algo"] == a]
+        ok = np.array([r["supervised_steps"] for r in rs if r["success"]], float)
+        failed = np.array([r["supervised_steps"] for r in rs if not r["success"]], float)
+        if len(ok):
+            bx.boxplot([ok], positions=[i], widths=0.32, showfliers=False, whis=(0, 100), manage_ticks=False,
+                       medianprops={"color": colour[a], "lw": 2}, boxprops={"color": colour[a]},
+                       whiskerprops={"color": colour[a]}, capprops={"color": colour[a]})
+            jitter = np.random.default_rng(i).uniform(-0.11, 0.11, len(ok))
+            bx.plot(i + jitter, ok, "o", color=colour[a], ms=4.5, alpha=0.75, mec="white", mew=0.5)
+        if len(failed):
+            jitter = np.random.default_rng(100 + i).uniform(-0.06, 0.06, len(failed))
+            bx.plot(i + 0.02 + jitter, failed, "x", color=FAILURE_COLOUR, ms=8, mew=2, zorder=5)
+        m, ci = iqm(ok), iqm_ci(ok)
+        if m is not None:
+            err = None if ci is None else [[m - ci[0]], [ci[1] - m]]
+            bx.errorbar([i + 0.3], [m], yerr=err, fmt="D", color=colour[a], mec="black", ms=7, capsize=4, lw=1.8)
+        if a in paper:
+            pm, ps = paper[a][:2]
+            bx.errorbar([i - 0.3], [pm], yerr=[[min(ps, pm - 1)], [ps]], fmt="s", color=PAPER_COLOUR, ms=6,
+                        capsize=4, lw=1.5)
+    bx.errorbar([], [], yerr=[], fmt="D", color="0.5", mec="black", ms=7, capsize=4,
+                label=f"IQM, {IQM_CONFIDENCE:.0%} bootstrap CI")
+    bx.errorbar([], [], yerr=[], fmt="s", color=PAPER_COLOUR, ms=6, capsize=4, label="paper: mean \u00b1 std")
+    bx.plot([], [], "o", color="0.5", ms=4.5, label="one successful run")
+    bx.plot([], [], "x", color=FAILURE_COLOUR, ms=8, mew=2, label="failed run (supervised steps, whole budget)")
+    bx.set_xticks(range(len(algos)), [_tick(a, runs, paper) for a in algos], fontsize=8.5)
+    bx.set_xlim(-0.6, len(algos) - 0.4)
+    bx.set_yscale("log")
+    bx.yaxis.set_major_formatter(plt.matplotlib.ticker.ScalarFormatter())
+    bx.yaxis.set_minor_formatter(plt.matplotlib.ticker.FuncFormatter(_minor_label))
+    bx.set_ylabel("supervised steps to success")
+    bx.set_title("Supervised steps to success, one dot per run")
+    bx.grid(alpha=0.3, axis="y", which="both")
+    lo, hi = bx.get_ylim()
+    bx.set_ylim(lo, hi * (hi / lo) ** 0.3)  # room for the legend above the runs
+    bx.legend(fontsize=8, loc="upper center", ncol=2)
+
+    n = sorted({sum(r["algo"] == a for r in runs) for a in algos})
+    fig.suptitle(f"Simulated CartPole ({'/'.join(map(str, n))} seeds per algorithm)", fontsize=13)
+    fig.text(0.5, 0.01, "Left: at each cumulative supervised step count, each run's latest finished episode; a run "
+             "that has ended keeps its last length (a success: the success length, dotted). "
+             f"Right: box = quartiles, whiskers = range of successful runs; IQM = interquartile mean "
+             f"(scipy.stats.trim_mean 0.25) of successful runs, {IQM_CONFIDENCE:.0%} percentile bootstrap CI "
+             f"(scipy.stats.bootstrap, {IQM_RESAMPLES:,} resamples).",
+             ha="center", va="bottom", fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    _save(fig, path)
+
+
+def _tick(a: str, runs: list[dict], paper: dict) -> str:
+    rs = [r for r in runs if r["algo"] == a]
+    ok = sum(r["success"] for r in rs)
+    p = paper.get(a)
+    return f"{LABELS.get(a, a)}\n{ok}/{len(rs)} succeeded" + (f"\n(paper {p[2]}/{p[3]})" if p else "")
+
+
+def _minor_label(v, _pos) -> str:
+    """Minor ticks of a log axis labelled at 2, 3 and 5 times a power of ten, not at every one."""
+    lead = v / 10 ** np.floor(np.log10(v))
+    return f"{v:g}" if round(lead) in (2, 3, 5) and abs(lead - round(lead)) < 1e-6 else ""
+
+
+# ---------------------------------------------------------------------- navigation

@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from reil.errors import UserError
@@ -45,6 +44,8 @@ def find_reference(explicit: str | None) -> Path | None:
 
 
 def bench_learner(updates: int, hidden: int = 100, batch: int = 24) -> dict:
+    import jax
+
     from reil.algorithms.config import make_config
     from reil.algorithms.reil import Learner
     from reil.data.buffer import Batch, ReplayBuffer, buffer_init
@@ -74,6 +75,8 @@ def bench_learner(updates: int, hidden: int = 100, batch: int = 24) -> dict:
 
 
 def bench_loop(steps: int) -> dict:
+    import jax
+
     import gymnasium as gym
 
     from reil.algorithms.config import make_config
@@ -159,6 +162,8 @@ def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
 
 
 def run(args) -> dict:
+    import jax
+
     if args.updates < 1 or args.loop_steps < 1 or args.repeats < 1:
         raise UserError("--updates, --loop-steps and --repeats must be >= 1")
     out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),

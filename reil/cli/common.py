@@ -1,3 +1,43 @@
-"""Helpers shared by the CLI commands. Their home is `reil.errors` (any layer may raise a
-`UserError`); re-exported here for the commands that still import them from `reil.cli.common`."""
-from reil.errors import UserError, parse_overrides, user_errors  # noqa: F401  (re-export)
+"""Helpers shared by the CLI commands. `UserError` and the `--set` / `--config` parsers have their
+home in `reil.errors` (any layer may raise a `UserError`); re-exported here.
+
+`check_options` holds the rules that an option has in every command that takes it (`MINIMUM`):
+`reil.cli.main` applies them to every command's arguments before its handler runs, so `--seed -1`
+is refused alike by `reil train`, `reil train --offline`, `reil record` and the benchmarks."""
+import sys
+
+from reil.errors import UserError, config_overrides, parse_overrides, read_config_file, user_errors  # noqa: F401
+
+# argparse dest -> the least value it may take, in every command that has the option (None: unset)
+MINIMUM = {
+    "seed": 0, "first_seed": 0,  # seeds derive every random stream (reil.interaction.seeding): >= 0
+    "seeds": 1, "budget": 1, "episodes": 1, "eval_episodes": 1, "train_episodes": 0, "epochs": 0,
+    "offline_epochs": 0, "memory": 1, "max_steps": 1, "jobs": 1, "chunk": 1, "success_len": 1, "trials": 1,
+    "repeats": 1, "seed_group": 0,
+}
+
+
+def flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_options(args) -> None:
+    """`MINIMUM`'s rules on a parsed command line: one `UserError` line for the first option broken."""
+    for dest, least in MINIMUM.items():
+        v = getattr(args, dest, None)
+        if isinstance(v, int) and not isinstance(v, bool) and v < least:
+            raise UserError(f"{flag(dest)} must be >= {least}, got {v}")
+
+
+def add_config_option(p) -> None:
+    """`--config FILE` beside a command's `--set`."""
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="a JSON or YAML mapping of configuration fields (`reil config show` lists them); "
+                        "--set wins over it")
+
+
+def say(message: str) -> None:
+    """What a long step is doing, on stderr, before it goes quiet (compiling, loading, training).
+    Only on a terminal: in a pipe or a log stderr carries errors alone, one line each."""
+    if sys.stderr.isatty():
+        print(message, file=sys.stderr, flush=True)

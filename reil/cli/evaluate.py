@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 
+from reil.cli.common import say
 from reil.errors import user_errors
 
 
@@ -26,6 +27,9 @@ def run(args) -> int:
 
     with user_errors():
         rd = RunDir.open(args.run_dir)
+        # stderr, so stdout stays one JSON line; the first episode waits for JAX to compile
+        say(f"reil eval: {rd.path}: loading the checkpoint, compiling the policy, then {args.episodes} "
+            "episodes")
         r = (evaluate_run if is_nav_run(rd) else evaluate)(rd, args.episodes, args.seed)
     print(json.dumps(r))
     return 0

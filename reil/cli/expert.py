@@ -54,7 +54,10 @@ def _train(args) -> int:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     out = args.out or expert_path()
     with user_errors():
-        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps, overrides=parse_overrides(args.set),
+        from reil.algorithms.config import typed_overrides
+
+        r = train_cartpole_expert(out, seed=args.seed, max_steps=args.max_steps,
+                                  overrides=typed_overrides(parse_overrides(args.set)),
                                   upright_target=args.upright_target)
     print(json.dumps({"checkpoint": str(out), **r}))
     if not r.get("met_targets"):

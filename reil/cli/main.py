@@ -2,7 +2,10 @@
 `add_parser(subparsers)`; a command's handler returns an exit code.
 
 Errors a user can cause (bad names, bad values, missing files) are raised as `reil.errors.UserError`
-and reported as one line on stderr with exit code 2 - never a traceback.
+and reported as one line on stderr with exit code 2 - never a traceback. An output that cannot
+be written (disk full, read-only file system, no permission: any `OSError` that reaches here,
+e.g. `reil.data.atomic.WriteError`) is one line naming the file, exit code 1; the files written
+before it are intact (`reil.data.atomic`), so the command can be resumed once there is room.
 
 Every command module is imported when the parser is built: one that fails to import is an error,
 never a command silently missing from `reil --help`. So that `reil --help` stays quick, command
@@ -25,6 +28,7 @@ COMMANDS = {
     "teleop": "reil.cli.teleop",
     "record": "reil.cli.record",
     "run": "reil.cli.run_tasks",
+    "config": "reil.cli.config",
 }
 
 
@@ -41,13 +45,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from reil.cli.common import check_options
+
+        check_options(args)  # the rules an option has in every command (seeds >= 0, counts >= 1)
         return int(args.handler(args) or 0)
     except UserError as e:
         print(f"reil {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"reil {args.command}: error: {_os_error(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"reil {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _os_error(e: OSError) -> str:
+    from reil.data.atomic import WriteError
+
+    if isinstance(e, WriteError) or not e.filename:
+        return " ".join(str(e).split())
+    return f"{e.filename}: {e.strerror}" if e.strerror else str(e)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from reil.errors import UserError, parse_overrides, user_errors
+from reil.errors import UserError, config_overrides, user_errors
 
 CHUNK = 1000  # updates per compiled call (and per metrics row)
 NAV_EPOCHS = 20  # offline passes over a navigation dataset (`reil bench nav` uses 100 on pooled runs)
@@ -28,12 +28,13 @@ NAV_EPOCHS = 20  # offline passes over a navigation dataset (`reil bench nav` us
 def add_offline_args(p) -> None:
     """`reil train --offline`'s options for navigation datasets (the navigation learner's options
     themselves are `reil train`'s, shared with online navigation training)."""
-    from reil.protocols.nav import MEMORY_CAPACITY
+    from reil.protocols.nav_settings import MEMORY_CAPACITY
 
     p.add_argument("--epochs", type=int, default=None,
                    help=f"navigation datasets: offline passes over the sequence memory (unset: {NAV_EPOCHS})")
-    p.add_argument("--memory", type=int, default=MEMORY_CAPACITY,
-                   help="navigation datasets: sequence memory capacity of the run directory (at least the episodes)")
+    p.add_argument("--memory", type=int, default=None,
+                   help=f"navigation datasets: sequence memory capacity of the run directory (at least the episodes; "
+                        f"unset: {MEMORY_CAPACITY})")
 
 
 def offline_updates(config, rows: int) -> int:
@@ -95,6 +96,8 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
                            f"actions {tr.action.shape[1:]}")
     if not (np.all(np.isfinite(tr.obs)) and np.all(np.isfinite(tr.action)) and np.all(np.isin(tr.f_demo, (0, 1)))):
         raise DatasetError(f"dataset {dataset!r} holds non-finite observations/actions or f_demo outside {{0, 1}}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     overrides = dict(overrides or {})
     config = make_config(algo, task.family, **overrides)
     if config.pretrain_demo_steps:
@@ -103,13 +106,13 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     # the whole dataset must fit: a ring would silently drop its first rows
     config = config.replace(buffer_capacity=max(config.buffer_capacity, len(tr)))
     n_updates = offline_updates(config, len(tr))
+    learner = make_learner(config, env)  # the replay memory's size limit, before the run directory is made
+    env.close()
     path = run_dir if run_dir is not None else default_run_dir(task.name, f"{algo}-offline", seed)
     rd = RunDir.create(path, {"task": task.name, "algo": algo, "seed": int(seed), "budget": len(tr),
                               "config": config.to_dict(), "reil_version": reil.__version__,
                               "offline": {"dataset": str(dataset), "episodes": tr.episodes, "rows": len(tr),
                                           "updates": n_updates}})
-    learner = make_learner(config, env)
-    env.close()
     online = OnlineLearner(learner, seed)
     buffer = memory_from_transitions(tr, config.buffer_capacity)
     state = online.state
@@ -157,7 +160,7 @@ def run_offline(args) -> int:
             tr = load_transitions(args.offline)
             if TASKS.get(tr.meta["reil"].get("task")) is not None and TASKS[tr.meta["reil"]["task"]].family == "nav":
                 return _run_offline_nav(args, tr)
-            from reil.protocols.nav import given_nav_options
+            from reil.protocols.nav_settings import given_nav_options
 
             if given_nav_options(args):
                 raise UserError(f"{', '.join(given_nav_options(args))}: navigation options, and this is a "
@@ -165,7 +168,11 @@ def run_offline(args) -> int:
             if getattr(args, "epochs", None) is not None:
                 raise UserError("--epochs is for navigation datasets; CartPole's budget is "
                                 "--set updates_per_step=N (or epochs_per_episode)")
-            s = train_offline(args.offline, args.algo, args.seed, args.run_dir, parse_overrides(args.set),
+            if getattr(args, "memory", None) is not None:
+                raise UserError("--memory is for navigation datasets; a CartPole replay memory holds the whole "
+                                "dataset (--set buffer_capacity=N for more)")
+            s = train_offline(args.offline, args.algo, args.seed, args.run_dir,
+                              getattr(args, "overrides", None) or config_overrides(args.config, args.set),
                               progress=not args.no_progress, transitions=tr)
         except DatasetError as e:
             raise UserError(str(e)) from None
@@ -177,16 +184,17 @@ def run_offline(args) -> int:
 
 def _run_offline_nav(args, tr) -> int:
     from reil.interaction.train import default_run_dir
-    from reil.protocols.nav import nav_settings, train_offline_dataset
+    from reil.protocols.nav import MEMORY_CAPACITY, nav_settings, train_offline_dataset
 
     epochs = NAV_EPOCHS if args.epochs is None else args.epochs
+    memory = MEMORY_CAPACITY if args.memory is None else args.memory
     task = tr.meta["reil"]["task"]
     settings = nav_settings(args, default_preset="cpu")  # the sizes `reil record` and `reil teleop` default to
     run_dir = args.run_dir if args.run_dir is not None else default_run_dir(task, f"{args.algo}-offline", args.seed)
 
     def shown(done, total, metrics):
         print(f"\rupdates {done}/{total}", end="" if done < total else "\n", flush=True)
-    s = train_offline_dataset(args.offline, tr, args.algo, args.seed, run_dir, settings, epochs, args.memory,
+    s = train_offline_dataset(args.offline, tr, args.algo, args.seed, run_dir, settings, epochs, memory,
                               progress=None if args.no_progress else shown)
     print(f"offline {s['task']} {s['algo']} seed {s['seed']}: {s['episodes']} episodes ({s['successes']} successful, "
           f"{s['supervised_steps']} of {s['rows']} steps supervised) | {s['epochs']} epochs, {s['updates']} updates | "

@@ -65,7 +65,12 @@ def run(args) -> int:
                 rd, resumed = open_run(task.name, args.algo, args.seed, run_dir, parse_overrides(args.set))
                 print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
                 mode = "step"
-        ds = DatasetWriter.open(args.dataset, env, task_name)
+        try:
+            ds = DatasetWriter.open(args.dataset, env, task_name)
+        except BaseException:
+            if rd is not None:
+                rd.discard_new()  # a bad dataset leaves no learner run directory behind
+            raise
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
         make = NavSession if nav else Session
         session = make(env, sup, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed, max_steps=args.max_steps)

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import json
 
+from reil.cli.common import say
 from reil.errors import UserError, user_errors
 
 
 def add_parser(sub) -> None:
-    from reil.protocols.nav import add_nav_options
+    from reil.protocols.nav_settings import add_nav_options
 
     p = sub.add_parser("run", help="run a queue of navigation tasks with one multi-task agent (prints JSON)")
     p.add_argument("--tasks", required=True, help="comma-separated queue, e.g. oa,th,oa")
@@ -40,7 +41,7 @@ def handler(args) -> int:
     with user_errors():
         queue = parse_tasks(args.tasks)
         if args.run_dir is not None:
-            if args.train_episodes or args.set or given_nav_options(args):
+            if args.train_episodes or args.set or args.config or given_nav_options(args):
                 raise UserError("--run-dir runs that run's agent; --train-episodes and the learner options "
                                 "are for an agent trained here")
             rd = RunDir.open(args.run_dir)
@@ -50,9 +51,12 @@ def handler(args) -> int:
                 raise UserError(f"no checkpoint in {rd.path} (the run stopped before its first episode ended)")
             run = NavRun(rd, resume=False)
         else:
-            settings = nav_settings(args, **({} if args.demo else {"demo": "expert"}))
+            settings = nav_settings(args, defaults={"demo": "expert"})
+            say(f"reil run: training {args.algo} for {args.train_episodes} episodes first (compiling the learner)")
             run = run_online(args.algo, list(dict.fromkeys(queue)), args.train_episodes, args.seed, settings,
                              train=args.train_episodes > 0)
+        say(f"reil run: the task queue {', '.join(queue)} (compiling the policy first; a line per task at "
+            "the end)")
         rows = queue_run(run, queue, seed=args.seed, threshold=args.threshold)
     for r in rows:
         print(json.dumps(r))

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from reil.errors import UserError, parse_overrides, user_errors
+from reil.errors import UserError, config_overrides, user_errors
 
 CARTPOLE_HZ, NAV_HZ = 50.0, 2.0
 
@@ -33,6 +33,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a config field (navigation: any NavSettings or ReILConfig field)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="a JSON or YAML mapping of the same fields (`reil config show`); --set wins over it")
     p.add_argument("--train", choices=["background", "step"], default="background",
                    help="learner updates in a background thread, or U/S updates inside every step")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
@@ -45,7 +47,7 @@ def add_parser(sub) -> None:
 def add_nav_learner_args(p) -> None:
     """The navigation learner's options of `reil teleop nav` and `reil record nav` (default: the
     CPU preset) and the sequence memory's capacity; their `--set` serves both families."""
-    from reil.protocols.nav import MEMORY_CAPACITY, TEACHABLE_DEMOS, add_nav_options
+    from reil.protocols.nav_settings import MEMORY_CAPACITY, TEACHABLE_DEMOS, add_nav_options
 
     add_nav_options(p, preset="cpu", demos=TEACHABLE_DEMOS)
     p.add_argument("--memory", type=int, default=MEMORY_CAPACITY, help="navigation: sequence memory capacity (a ring)")
@@ -63,11 +65,13 @@ def open_nav_learner(kind: str, task: str, args):
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     import gymnasium as gym
 
     import reil  # noqa: F401
     from reil.data.dataset import DatasetWriter
-    from reil.protocols.nav import NAV_ENVS
+    from reil.protocols.nav_settings import NAV_ENVS
     from reil.supervisors.human import CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor, KeyboardTeleop
     from reil.teleop.nav import NavSession
     from reil.teleop.session import Session, open_run
@@ -79,6 +83,15 @@ def run(args) -> int:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     with user_errors():
         nav = args.env == "nav"
+        if not nav:  # the learner's configuration, checked before the dataset or a run directory is touched
+            from reil.algorithms.config import make_config
+
+            overrides = config_overrides(args.config, args.set)
+            make_config(args.algo, "cartpole", **overrides)
+        elif args.run_dir is None or not (Path(args.run_dir) / "run.json").exists():  # a new navigation learner
+            from reil.protocols.nav import make_learner, nav_settings
+
+            make_learner(args.algo, nav_settings(args))
         controls = NAV_CONTROLS if nav else CARTPOLE_CONTROLS
         devices = [KeyboardTeleop(controls)]
         import pygame
@@ -101,7 +114,7 @@ def run(args) -> int:
             rd = open_nav_learner("teleop", args.task, args)
         else:
             rd, resumed = open_run("cartpole", args.algo, args.seed,
-                                   args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", parse_overrides(args.set))
+                                   args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", overrides)
             print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
             mode = args.train
         window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}")

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import argparse
 
-from reil.cli.common import parse_overrides, user_errors
+from reil.cli.common import add_config_option, config_overrides, user_errors
 from reil.cli.main import UserError
+
+DEFAULT_ALGO, DEFAULT_SEED = "reil", 0
 
 
 def add_parser(sub) -> None:
@@ -18,12 +20,16 @@ def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train an agent online with a simulated supervisor",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("task", nargs="?", help=f"task: {', '.join(TASKS)}")
-    p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
-    p.add_argument("--seed", type=int, default=0)
+    # None: not given (a resumed run refuses them); a new run resolves them to DEFAULT_ALGO / DEFAULT_SEED
+    p.add_argument("--algo", default=None, help=f"algorithm: {', '.join(ALGORITHMS)} (unset: {DEFAULT_ALGO})")
+    p.add_argument("--seed", type=int, default=None, help=f"seed, >= 0 (unset: {DEFAULT_SEED})")
     p.add_argument("--run-dir", default=None, help="where to write the run (default runs/TASK-ALGO-sSEED-TIME)")
     p.add_argument("--budget", type=int, default=None, help="environment-step budget (default: the task's)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. --set beta=0.2")
-    p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a stopped run exactly")
+    add_config_option(p)
+    p.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue a stopped run exactly: its run.json keeps algorithm, seed, budget, config and "
+                        "supervisor rule, so the options that set them are refused (--expert says where its expert lies)")
     p.add_argument("--offline", metavar="DATASET", default=None, help="train from a recorded dataset (no environment)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     from reil.supervisors.cartpole import D_GOOD_SETS, SPEC_RULE
@@ -47,7 +53,7 @@ def add_parser(sub) -> None:
 def _add_nav_args(p) -> None:
     """The navigation learner's options (`reil train nav-oa|nav-th`, `reil train --offline` on a
     navigation dataset); `--set` takes any other navigation setting there."""
-    from reil.protocols.nav import add_nav_options
+    from reil.protocols.nav_settings import add_nav_options
 
     add_nav_options(p, preset="paper", preset_help="paper; --offline on a navigation dataset: cpu")
     p.add_argument("--episodes", type=int, default=None,
@@ -61,7 +67,7 @@ def _train_nav(args) -> int | None:
 
     from reil.data.rundir import RunDir
     from reil.errors import UserError, user_errors
-    from reil.protocols.nav import given_nav_options, nav_settings
+    from reil.protocols.nav_settings import given_nav_options, nav_settings
     from reil.tasks import TASKS
 
     if args.offline:
@@ -94,8 +100,6 @@ def _train_nav(args) -> int | None:
                 raise UserError(f"{rd.path} is not an online navigation run (made by "
                                 f"{nav.get('protocol', 'an earlier reil')!r}); `reil teleop nav` / `reil record` "
                                 "continue theirs with --run-dir")
-            if args.set or args.episodes is not None or given_nav_options(args):
-                raise UserError("a resumed run keeps the settings and episode count in its run.json")
             algo, seed, tasks, n = rd.run["algo"], int(rd.run["seed"]), nav["tasks"], int(nav["episodes"])
             settings, path = NavSettings.from_dict(nav["settings"]), rd.path
         else:
@@ -123,6 +127,38 @@ def _train_nav(args) -> int | None:
     return 0
 
 
+# Options a resumed run would otherwise ignore: run.json keeps what they set, and `--resume`
+# continues bit for bit. Not --budget either: a run that stopped at its budget cut its last
+# episode there, so going on would not be the run a larger budget gives from the start.
+RESUME_REFUSES = ("algo", "seed", "run_dir", "budget", "set", "config", "offline", "d_good", "handback",
+                  "episodes", "epochs", "memory")
+
+
+def _check_resume(args) -> None:
+    if not args.resume:
+        return
+    from reil.cli.common import flag
+    from reil.protocols.nav_settings import given_nav_options
+
+    given = [flag(d) for d in RESUME_REFUSES if getattr(args, d, None) is not None] + given_nav_options(args)
+    if given:
+        raise UserError(f"{', '.join(given)}: options for new runs; a resumed run keeps the settings in its run.json "
+                        "(algorithm, seed, budget or episodes, configuration, supervisor rule)")
+
+
+def _engine_check(expert):
+    """What `reil.protocols.cartpole` refuses of a CartPole run (budget below the demonstrations,
+    updates between episodes, the expert checkpoint itself), checked before the run directory is made."""
+    def check(run: dict) -> None:
+        if run["task"] != "cartpole":
+            return
+        from reil.algorithms.config import ReILConfig
+        from reil.protocols.cartpole import make_protocol
+
+        make_protocol(ReILConfig.from_dict(run["config"]), int(run["budget"]), expert=expert)
+    return check
+
+
 def _say_if_not_spec_supervisor(record: dict | None) -> None:
     from reil.supervisors.cartpole import SPEC_RULE, is_shipped_expert
 
@@ -139,6 +175,11 @@ def run(args) -> int:
     from reil.data.rundir import RunDir
     from reil.interaction.train import TrainingDiverged, new_run, train
 
+    _check_resume(args)
+    if not args.resume:
+        args.algo = DEFAULT_ALGO if args.algo is None else args.algo
+        args.seed = DEFAULT_SEED if args.seed is None else args.seed
+        args.overrides = config_overrides(args.config, args.set)  # --set wins over --config
     navigation = _train_nav(args)
     if navigation is not None:
         return navigation
@@ -150,16 +191,13 @@ def run(args) -> int:
         if args.resume:
             if args.task:
                 raise UserError("give either TASK or --resume RUN_DIR, not both")
-            if args.d_good is not None or args.handback is not None:
-                raise UserError("a resumed run keeps the supervisor rule in its run.json; "
-                                "--d-good and --handback are for new runs")
             rd = RunDir.open(args.resume)
         else:
             if not args.task:
                 raise UserError("a TASK is required (e.g. `reil train cartpole`), or --resume RUN_DIR")
             rule = {k: v for k, v in (("d_good", args.d_good), ("handback", args.handback)) if v is not None}
-            rd = new_run(args.task, args.algo, args.seed, args.run_dir, parse_overrides(args.set), args.budget,
-                         supervisor=rule or None, expert=args.expert)
+            rd = new_run(args.task, args.algo, args.seed, args.run_dir, args.overrides, args.budget,
+                         supervisor=rule or None, expert=args.expert, check=_engine_check(args.expert))
         print(f"run directory: {rd.path}")
         _say_if_not_spec_supervisor(rd.run.get("supervisor"))
         try:

@@ -32,6 +32,29 @@ class ReplayBuffer(NamedTuple):
     demo_ptr: jax.Array
 
 
+# One replay memory lives whole in device memory and is written whole into every checkpoint
+# (after every episode; `reil.data.rundir`, serialised in host memory first), so it must fit
+# beside its serialised copy on a modest machine: 4 GiB is a sixth of the development machine's
+# 23 GiB, and 40x the paper's CartPole memory (60,000 rows of 14 floats is 3.4 MB).
+MEMORY_LIMIT_BYTES = 4 * 2**30
+
+
+def row_bytes(obs_dim: int, act_dim: int) -> int:
+    """Bytes of one row of `buffer_init`'s memory: obs, next_obs, action, four scalars, the demo ring."""
+    return 4 * (2 * int(obs_dim) + int(act_dim) + 4) + 4
+
+
+def check_memory_size(capacity: int, obs_dim: int, act_dim: int) -> None:
+    """A memory of `capacity` rows must fit `MEMORY_LIMIT_BYTES`: one ValueError line otherwise,
+    before anything is allocated or written."""
+    need = int(capacity) * row_bytes(obs_dim, act_dim)
+    if need > MEMORY_LIMIT_BYTES:
+        most = MEMORY_LIMIT_BYTES // row_bytes(obs_dim, act_dim)
+        raise ValueError(f"buffer_capacity={capacity} rows of {row_bytes(obs_dim, act_dim)} bytes is {need / 2**30:.1f} GiB, "
+                         f"over the replay memory's limit of {MEMORY_LIMIT_BYTES / 2**30:.0f} GiB "
+                         f"(reil.data.buffer.MEMORY_LIMIT_BYTES); at most {most} rows here")
+
+
 def buffer_init(capacity: int, obs_dim: int, act_dim: int) -> ReplayBuffer:
     f = jnp.float32
     data = Batch(

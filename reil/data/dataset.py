@@ -15,10 +15,13 @@ A dataset written here opens with plain `minari.load_dataset(ID)` (Minari 0.5, H
 so step t's `f_demo_next` is `f_demo[t+1]` and its `f_s` is `f_s[t+1]`.
 
 Crash safety: each episode is written into a copy of the HDF5 file which then replaces the
-original (fsync, rename), and metadata.json is replaced the same way afterwards. A `kill -9`
-therefore loses at most the episode being written; if it lands between the two renames the
-file holds one episode more than the metadata, which Minari ignores and `DatasetWriter`
-repairs on the next append. The copy makes an append cost O(dataset size): fine for the
+original (`reil.data.atomic.replacing`: fsync, rename; a failed write removes the copy), and
+metadata.json is replaced the same way afterwards. A `kill -9` therefore loses at most the
+episode being written; if it lands between the two renames the file holds one episode more
+than the metadata, which Minari ignores and `DatasetWriter` repairs on the next append.
+A learner run that records (`reil record`, `reil teleop`) appends an episode, then checkpoints
+the count (`link`); a resume keeps that many (`keep_episodes`), so an episode appended just
+before a kill is recorded again, not twice. The copy makes an append cost O(dataset size): fine for the
 datasets of this project (a 3000-step CartPole episode is ~150 kB, a navigation episode ~300 kB).
 """
 from __future__ import annotations
@@ -33,7 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
-from reil.data.atomic import atomic_write, fsync_dir
+from reil.data.atomic import atomic_write, make_dir, replacing
 
 FORMAT = "reil-iil-v1"
 MAIN_FILE = "main_data.hdf5"
@@ -130,7 +133,7 @@ class DatasetWriter:
             w = cls(loc, meta, obs_space, act_space)
             w._repair()
             return w
-        loc.data_path.mkdir(parents=True, exist_ok=True)
+        make_dir(loc.data_path)
         env_spec = getattr(env, "spec", None)
         meta = {
             "dataset_id": loc.dataset_id, "minari_version": minari_version, "data_format": "hdf5",
@@ -147,7 +150,7 @@ class DatasetWriter:
                 meta["env_spec"] = env_spec.to_json()
             except (TypeError, ValueError):  # pragma: no cover - unserialisable kwargs
                 pass
-        with h5py.File(loc.data_path / MAIN_FILE, "w", track_order=True):
+        with replacing(loc.data_path / MAIN_FILE) as tmp, h5py.File(tmp, "w", track_order=True):
             pass
         w = cls(loc, meta, obs_space, act_space)
         w._write_metadata()
@@ -182,7 +185,8 @@ class DatasetWriter:
     def append_episode(self, steps: Sequence, seed: int | None = None, *, truncate_last: bool = False) -> int:
         """Write one episode (the `Step`s of `reil.interaction.loop`); returns its index.
 
-        `truncate_last` marks an episode stopped by the person (Esc) as truncated at its last step.
+        `truncate_last` marks an episode stopped by the person (Esc) or cut by a step limit
+        (`--max-steps`) as truncated at its last step.
         """
         import h5py
 
@@ -192,28 +196,70 @@ class DatasetWriter:
         if truncate_last and not (ep["terminations"][-1] or ep["truncations"][-1]):
             ep["truncations"][-1] = True
         idx = self.total_episodes
-        tmp = self.main_file.with_name(MAIN_FILE + ".tmp")
-        shutil.copyfile(self.main_file, tmp)
-        with h5py.File(tmp, "a", track_order=True) as f:
-            g = f.create_group(f"episode_{idx}")
-            g.attrs["id"] = idx
-            if seed is not None:
-                g.attrs["seed"] = int(seed)
-            g.attrs["total_steps"] = len(steps)
-            for k in ("observations", "actions", "rewards", "terminations", "truncations"):
-                g.create_dataset(k, data=ep[k])
-            infos = g.create_group("infos")
-            for k in INFO_FIELDS:
-                infos.create_dataset(k, data=ep["infos"][k])
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        tmp.replace(self.main_file)
-        fsync_dir(self.loc.data_path)
+        with replacing(self.main_file) as tmp:
+            shutil.copyfile(self.main_file, tmp)
+            with h5py.File(tmp, "a", track_order=True) as f:
+                g = f.create_group(f"episode_{idx}")
+                g.attrs["id"] = idx
+                if seed is not None:
+                    g.attrs["seed"] = int(seed)
+                g.attrs["total_steps"] = len(steps)
+                for k in ("observations", "actions", "rewards", "terminations", "truncations"):
+                    g.create_dataset(k, data=ep[k])
+                infos = g.create_group("infos")
+                for k in INFO_FIELDS:
+                    infos.create_dataset(k, data=ep["infos"][k])
         self.meta["total_episodes"] = idx + 1
         self.meta["total_steps"] = int(self.meta["total_steps"]) + len(steps)
         self.meta["dataset_size"] = round(self.main_file.stat().st_size / 1e6, 3)
         self._write_metadata()
         return idx
+
+
+    # ----------------------------------------------------------------- a learner run's resume
+    def link(self) -> dict:
+        """What a learner run's checkpoint records of this dataset after an append."""
+        return {"path": str(self.loc.data_path.resolve()), "episodes": self.total_episodes}
+
+    def keep_episodes(self, link: dict | None, *, next_seed: int | None = None) -> None:
+        """A resume of the run whose checkpoint recorded `link`: remove the episode it appended
+        after that checkpoint (a kill between the append and the checkpoint), so that the resumed
+        run records it once. Nothing to do for another dataset or none recorded; an episode that
+        is not that run's next one (its reset seed is not `next_seed`), several episodes more or
+        fewer episodes than recorded are refused, never deleted."""
+        import h5py
+
+        if not link or link.get("path") != str(self.loc.data_path.resolve()):
+            return
+        n, have = int(link["episodes"]), self.total_episodes
+        if have == n:
+            return
+        name = f"dataset {self.loc.dataset_id!r} ({self.loc.data_path})"
+        if have < n:
+            raise DatasetError(f"{name} holds {have} episodes, fewer than the {n} its run's checkpoint recorded")
+        with h5py.File(self.main_file, "r") as f:
+            seeds = [f[f"episode_{i}"].attrs.get("seed") for i in range(n, have)]
+        if have > n + 1 or (next_seed is not None and seeds[0] is not None and int(seeds[0]) != next_seed):
+            raise DatasetError(f"{name} holds {have - n} episodes more than its run's checkpoint recorded ({n}), "
+                               f"and not the one the run was recording when it stopped; resume with another dataset")
+        self._truncate(n)
+
+    def _truncate(self, n: int) -> None:
+        """Keep episodes 0..n-1 (metadata first: a file with an episode more is what Minari reads)."""
+        import h5py
+
+        with h5py.File(self.main_file, "r") as f:
+            steps = sum(int(f[f"episode_{i}"].attrs["total_steps"]) for i in range(n))
+        self.meta.update(total_episodes=n, total_steps=steps)
+        self._write_metadata()
+        with replacing(self.main_file) as tmp:
+            with h5py.File(self.main_file, "r") as src, h5py.File(tmp, "w", track_order=True) as dst:
+                for k, v in src.attrs.items():
+                    dst.attrs[k] = v
+                for i in range(n):
+                    src.copy(src[f"episode_{i}"], dst, name=f"episode_{i}")
+        self.meta["dataset_size"] = round(self.main_file.stat().st_size / 1e6, 3)
+        self._write_metadata()
 
 
 def episode_arrays(steps: Sequence, act_shape: tuple) -> dict:

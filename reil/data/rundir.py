@@ -3,12 +3,20 @@
     RUN_DIR/
       run.json          the resolved learner config and the run settings (task, seed, budget)
       metrics.jsonl     one JSON object per finished episode
-      tb/               TensorBoard scalars (charts/*, losses/*, values/*)
+      tb/               TensorBoard scalars (charts/*, losses/*, values/*), `reil.data.events`
       checkpoint.msgpack   learner state, optimiser states, replay memory, counters
       summary.json      written when the run ends (success, supervised steps, env steps, time)
 
-The checkpoint is replaced atomically (write, fsync, rename) after each episode, so a crash or
-a NaN leaves the last good one in place.
+Every file is written through `reil.data.atomic`: run.json, the checkpoint and summary.json are
+replaced atomically (write, fsync, rename), so a crash, a full disk or a NaN leaves the last good
+one in place; metrics rows are appended one whole line at a time, and TensorBoard scalars are
+written unbuffered. Per episode (or per chunk of the CartPole engine) a producer appends the
+rows and scalars, then flushes, then checkpoints, so whatever a kill interrupts, the files hold
+everything the checkpoint covers and perhaps some rows and scalars beyond it. A resume calls
+`reconcile(counters)` (every producer: `reil.interaction.train.open_learner`, the CartPole
+engine's `_Book`, `reil.protocols.nav.NavRun`, teleop / record sessions through `open_learner`),
+which drops exactly what lies beyond the checkpoint: metrics rows, scalars of later steps, and
+dataset episodes recorded after it (`reil.data.dataset.DatasetWriter.keep_episodes`).
 """
 from __future__ import annotations
 
@@ -19,7 +27,7 @@ import flax.serialization
 import jax
 import numpy as np
 
-from reil.data.atomic import atomic_write
+from reil.data.atomic import TMP_SUFFIX, append_line, atomic_write, make_dir
 
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.jsonl"
@@ -35,6 +43,7 @@ class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self._tb = None
+        self.created = False  # made by this process's `create`
 
     # ----------------------------------------------------------------- creation / opening
     @classmethod
@@ -42,10 +51,20 @@ class RunDir:
         path = Path(path)
         if path.exists() and any(path.iterdir()):
             raise RunDirError(f"run directory {path} already exists and is not empty (use --resume to continue it)")
-        path.mkdir(parents=True, exist_ok=True)
+        created = not path.exists()
+        make_dir(path)
         rd = cls(path)
+        rd.created = created
         atomic_write(path / RUN_FILE, json.dumps(run, indent=2, sort_keys=True).encode())
         return rd
+
+    def discard_new(self) -> None:
+        """Remove a directory `create` just made (nothing but run.json in it): the command that
+        made it failed before its first episode (e.g. `reil record` with a bad dataset)."""
+        if not self.created or {p.name for p in self.path.iterdir()} - {RUN_FILE}:
+            return
+        (self.path / RUN_FILE).unlink(missing_ok=True)
+        self.path.rmdir()
 
     @classmethod
     def open(cls, path: str | Path) -> "RunDir":
@@ -67,45 +86,81 @@ class RunDir:
 
     # ----------------------------------------------------------------- metrics
     def append_metrics(self, row: dict) -> None:
-        with open(self.path / METRICS_FILE, "a") as f:
-            f.write(json.dumps(row, sort_keys=True) + "\n")
-            f.flush()
+        append_line(self.path / METRICS_FILE, json.dumps(row, sort_keys=True))
 
     def read_metrics(self) -> list[dict]:
+        """The rows. A last line cut by a crash (no newline at its end) is left out; a damaged line
+        anywhere else is a `RunDirError` naming the file and line, never a silent truncation."""
         p = self.path / METRICS_FILE
         if not p.exists():
             return []
+        text = p.read_bytes().decode("utf-8", errors="replace")
+        lines = text.split("\n")
+        partial = lines.pop()  # "" when the file ends with a newline
         rows = []
-        for line in p.read_text().splitlines():
+        for i, line in enumerate(lines, 1):
             try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line cut by a crash: everything before it is good
+                row = json.loads(line)
+                if not isinstance(row, dict):
+                    raise ValueError("not a JSON object")
+            except ValueError as e:
+                raise RunDirError(f"{p} line {i}: damaged row ({e}); the run's rows after it cannot be trusted "
+                                  f"either: repair or remove the line") from None
+            rows.append(row)
+        if partial.strip():  # a line cut by a kill during its write: everything before it is good
+            try:
+                row = json.loads(partial)
+                if isinstance(row, dict):
+                    rows.append(row)  # complete but for its newline
+            except ValueError:
+                pass
         return rows
 
     def truncate_metrics(self, n_episodes: int) -> None:
         """Keep the first `n_episodes` rows (those the checkpoint covers) before resuming."""
-        rows = self.read_metrics()[:n_episodes]
-        atomic_write(self.path / METRICS_FILE, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
+        p = self.path / METRICS_FILE
+        rows = self.read_metrics()
+        if not p.exists() or (len(rows) <= n_episodes and p.read_bytes().endswith(b"\n")):
+            return  # nothing beyond the checkpoint, and no partial line: leave the file as it is
+        atomic_write(p, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows[:n_episodes]).encode())
 
-    def tensorboard(self, purge_step: int | None = None):
-        """The run's TensorBoard writer; `purge_step` counts only when it is first opened."""
+    def reconcile(self, counters: dict | None, dataset=None, next_seed: int | None = None) -> None:
+        """Before a resume: drop what lies beyond the checkpoint whose `counters` are given (None:
+        no checkpoint yet, so everything). Metrics rows past `counters["episodes"]`, TensorBoard
+        events past `counters["env_steps"]` (every producer logs an episode at the run's env-step
+        count after it), the dataset episodes after `counters["dataset"]` (the count the checkpoint
+        recorded, `DatasetWriter.keep_episodes`; `next_seed`: the reset seed of the run's next
+        episode, which such an episode has), and temporary files a kill left behind."""
+        from reil.data.events import keep_steps_upto
+
+        n = int(counters["episodes"]) if counters else 0
+        self.truncate_metrics(n)
+        keep_steps_upto(self.path / "tb", int(counters["env_steps"]) if counters else -1)
+        for p in self.path.glob("*" + TMP_SUFFIX):
+            p.unlink(missing_ok=True)
+        if dataset is not None:
+            dataset.keep_episodes((counters or {}).get("dataset"), next_seed=next_seed)
+
+    def tensorboard(self):
+        """The run's TensorBoard scalar writer (`reil.data.events.ScalarWriter`)."""
         if self._tb is None:
-            from tensorboardX import SummaryWriter
+            from reil.data.events import ScalarWriter
 
-            self._tb = SummaryWriter(str(self.path / "tb"), purge_step=purge_step, flush_secs=10)
+            self._tb = ScalarWriter(self.path / "tb")
         return self._tb
 
     def log_scalars(self, scalars: dict, step: int) -> None:
-        tb = self.tensorboard()
-        for k, v in scalars.items():
-            tb.add_scalar(k, float(v), step)
+        self.tensorboard().add_scalars(scalars, step)
+
+    def flush(self) -> None:
+        """Make the scalars logged so far durable (before the checkpoint that covers them)."""
+        if self._tb is not None:
+            self._tb.flush()
 
     def close(self) -> None:
         if self._tb is not None:
-            self._tb.flush()
-            self._tb.close()
-            self._tb = None
+            tb, self._tb = self._tb, None
+            tb.close()
 
     # ----------------------------------------------------------------- checkpoint
     @property

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +24,7 @@ from reil.algorithms.reil import Learner
 from reil.data.atomic import atomic_write
 from reil.data.buffer import ReplayBuffer
 from reil.data.rundir import RunDir
+from reil.errors import ALGO_KEY
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner, TrainingDiverged
 from reil.interaction.seeding import StepNoise, episode_seed
@@ -39,27 +41,49 @@ def default_run_dir(task: str, algo: str, seed: int, root: str | Path = "runs") 
 
 def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = None,
             overrides: dict | None = None, budget: int | None = None, supervisor: dict | None = None,
-            expert: str | Path | None = None) -> RunDir:
-    """Validate everything, then create the run directory (nothing is written on bad input).
+            expert: str | Path | None = None, check: Callable[[dict], None] | None = None) -> RunDir:
+    """Validate everything, then create the run directory (nothing is written on bad input):
+    the task, the configuration (typed, `overrides` included), budget and seed, the supervisor
+    and its expert checkpoint (loaded, not only found), the learner on the task's spaces (the
+    replay memory's size limit included), and `check(run)`, what the engine that will run it
+    refuses (`reil train cartpole` passes the CartPole engine's checks).
 
     CartPole runs record their simulated supervisor: the rule (`supervisor`, `make_d_good`'s
     arguments; default SPEC 3's) and the expert's checkpoint path and SHA-256 (default the
     shipped one), so that `train` and a resume use that supervisor and no other."""
     task = get_task(task_name)
-    config = make_config(algo, task.family, **task.config_kwargs(), **(overrides or {}))
-    budget = task.budget if budget is None else int(budget)
-    if budget < 1:
-        raise ValueError(f"budget must be >= 1 environment step, got {budget}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    run = {"task": task_name, "algo": algo, "seed": int(seed), "budget": budget, "config": config.to_dict(),
+    overrides = dict(overrides or {})
+    if "algo" in overrides:
+        raise ValueError(ALGO_KEY)
+    config = make_config(algo, task.family, **task.config_kwargs(), **overrides)
+    budget = task.budget if budget is None else _count("budget", budget, 1)
+    seed = _count("seed", seed, 0)
+    run = {"task": task_name, "algo": algo, "seed": seed, "budget": budget, "config": config.to_dict(),
            "reil_version": reil.__version__}
     if task.record_supervisor is not None:
-        run["supervisor"] = task.record_supervisor(supervisor, expert)
+        run["supervisor"] = task.record_supervisor(supervisor, expert)  # CartPole's loads and runs the expert
     elif supervisor is not None or expert is not None:
         raise ValueError(f"{task_name}: only CartPole runs take another supervisor rule or expert")
+    if task.family != "nav":  # navigation runs are made by reil.protocols.nav
+        env = task.make_env()
+        try:
+            check_env(env)
+            make_learner(config, env)
+        finally:
+            env.close()
+    if check is not None:
+        check(run)
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
     return RunDir.create(path, run)
+
+
+def _count(name: str, value, least: int) -> int:
+    """An integer option of at least `least` (2.5, "3" and True are refused, not truncated)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < least:
+        raise ValueError(f"{name} must be >= {least}{' environment step' if name == 'budget' else ''}, got {value}")
+    return int(value)
 
 
 def check_env(env) -> None:
@@ -90,8 +114,8 @@ def new_env_run(env, config: ReILConfig, *, name: str, seed: int, run_dir: str |
     """`new_run` for an env object (`reil.ReIL`): validate, then create the run directory. Its
     run.json has no budget until the first `learn`; `env` records the spaces instead of a task."""
     check_env(env)
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
+    seed = _count("seed", seed, 0)
+    make_learner(config, env)  # the replay memory's size limit, before anything is written
     if success_len is not None and int(success_len) < 1:
         raise ValueError(f"success_len must be >= 1 step, got {success_len}")
     run = {"task": name, "algo": config.algo, "seed": int(seed), "budget": 0, "config": config.to_dict(),
@@ -118,21 +142,24 @@ def fresh_counters() -> dict:
             "success": False, "pretrain_steps": 0}
 
 
-def open_learner(rd: RunDir, env, *, resume: bool = True) -> tuple[OnlineLearner, dict]:
-    """The run's online learner and counters: fresh, or from its checkpoint. To `resume`, the
-    metrics rows beyond the checkpoint (written just before a crash) are dropped; read-only
-    users (evaluation) pass `resume=False` and leave the directory untouched."""
+def open_learner(rd: RunDir, env, *, resume: bool = True, dataset=None) -> tuple[OnlineLearner, dict]:
+    """The run's online learner and counters: fresh, or from its checkpoint. To `resume`, what
+    lies beyond the checkpoint (written just before a crash: metrics rows, TensorBoard scalars,
+    the episode a recording session appended to `dataset`) is dropped (`RunDir.reconcile`);
+    read-only users (evaluation) pass `resume=False` and leave the directory untouched."""
     run = rd.run
     learner = make_learner(ReILConfig.from_dict(run["config"]), env)
     seed = int(run["seed"])
     online = OnlineLearner(learner, seed)
     if not rd.checkpoint_path.exists():
+        if resume:
+            rd.reconcile(None, dataset, next_seed=episode_seed(seed, 0))
         return online, fresh_counters()
     (state, buffer), counters = rd.load_checkpoint((online.state, online.buffer))
     online = OnlineLearner(learner, seed, state=_to_device(state), buffer=ReplayBuffer(*_to_device(buffer)),
                            env_steps=counters["env_steps"])
     if resume:
-        rd.truncate_metrics(counters["episodes"])
+        rd.reconcile(counters, dataset, next_seed=episode_seed(seed, int(counters["episodes"])))
     return online, {**fresh_counters(), **counters}
 
 
@@ -140,7 +167,8 @@ def end_episode(rd: RunDir, online: OnlineLearner, counters: dict, *, index: int
                 cut: bool = False, metrics: dict | None = None, extra: dict | None = None,
                 success_len: int | None = None, wall_time_s: float | None = None) -> dict:
     """An episode's bookkeeping, the same for `reil train`, `reil teleop` and `reil record`:
-    counters, one metrics row, TensorBoard scalars, then the atomic checkpoint."""
+    counters, one metrics row, TensorBoard scalars (flushed), then the atomic checkpoint: a kill
+    anywhere leaves the files covering at least what the checkpoint does (`RunDir.reconcile`)."""
     f_demo = np.asarray(f_demo, np.int64)
     length, sup = int(f_demo.size), int(f_demo.sum())
     counters["episodes"] += 1
@@ -156,10 +184,10 @@ def end_episode(rd: RunDir, online: OnlineLearner, counters: dict, *, index: int
            "wall_time_s": counters["wall_time_s"], "terminated": bool(terminated), "cut_by_budget": bool(cut),
            **(extra or {}), **metrics}
     rd.append_metrics(row)
-    rd.tensorboard(purge_step=counters["env_steps"] - length)  # first call of a (resumed) run purges later steps
     rd.log_scalars({"charts/episode_length": length, "charts/supervised_steps": sup,
                     "charts/intervention_rate": sup / max(length, 1),
                     "charts/supervised_steps_total": counters["supervised_steps"], **metrics}, counters["env_steps"])
+    rd.flush()
     rd.save_checkpoint((online.state, online.buffer), counters)
     return row
 

@@ -26,12 +26,12 @@ def actor_from_meta(meta: dict) -> Actor:
 
 
 def save_policy(path: str | Path, actor_params, meta: dict) -> None:
+    from reil.data.atomic import atomic_write, make_dir
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(flax.serialization.msgpack_serialize(jax.device_get(actor_params)))
-    tmp.replace(path)
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+    make_dir(path.parent)
+    atomic_write(path, flax.serialization.msgpack_serialize(jax.device_get(actor_params)))
+    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True).encode())
 
 
 def load_policy(path: str | Path):

@@ -631,7 +631,7 @@ class _Book:
         """`(chunks done, state)` from the checkpoint, or None for a fresh run."""
         rd = self.rd
         if not rd.checkpoint_path.exists():
-            rd.truncate_metrics(0)
+            rd.reconcile(None)
             return None
         tmpl = self.template()
         one = lambda tree: jax.tree.map(lambda x: x[0] if x.ndim else x, tree)  # noqa: E731
@@ -641,8 +641,7 @@ class _Book:
                              "(an older reil, or `reil teleop`/`reil record`); start a new run")
         self.counters = counters
         self.t0 = time.perf_counter() - counters["wall_time_s"]
-        rd.truncate_metrics(counters["episodes"])
-        rd.tensorboard(purge_step=counters["env_steps"] + 1)  # drop scalars written after the checkpoint
+        rd.reconcile(counters)  # rows and scalars written after the checkpoint go
         many = lambda tree, like: jax.tree.map(  # noqa: E731
             lambda x, t: jnp.asarray(x)[None] if t.ndim else jnp.asarray(x), tree, like)
         carry = EnvCarry(**{k: jnp.asarray(np.asarray(v)[None], getattr(tmpl.env, k).dtype)
@@ -680,9 +679,8 @@ class _Book:
         c["chunks"] = ch.index + 1
         c["carry"] = {k: np.asarray(v).tolist() for k, v in env._asdict().items()}
         one = lambda x: x[0] if x.ndim else x  # noqa: E731
+        rd.flush()  # the chunk's scalars are on disk before the checkpoint that covers them
         rd.save_checkpoint((jax.tree.map(one, ch.run.learner), jax.tree.map(one, ch.run.buffer)), c)
-        if rd._tb is not None:
-            rd._tb.flush()
 
 
 def episode_row(counters: dict, f_demo, *, index: int, terminated: bool, cut: bool, wall_time_s: float,

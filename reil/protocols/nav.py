@@ -48,14 +48,12 @@ which is how `reil bench nav`'s offline mode reuses online data without acting a
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, ClassVar, NamedTuple, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import gymnasium as gym
 import jax
@@ -63,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import reil
-from reil.algorithms.config import ReILConfig, make_config
+from reil.algorithms.config import make_config
 from reil.algorithms.sequence import (
     SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
 )
@@ -74,115 +72,11 @@ from reil.interaction.seeding import (
 )
 from reil.metrics.nav import episode_metrics
 from reil.supervisors.base import AlwaysInControl
+from reil.protocols.nav_settings import (  # noqa: F401 - the settings and options are part of this protocol
+    MAX_STEPS, MEMORY_CAPACITY, NAV_ENVS, OBS_SHAPE, PRESETS, PROTOCOLS, TEACHABLE_DEMOS, TF_THRESHOLD, NavSettings,
+    add_nav_options, given_nav_options, nav_settings, parse_tasks, task_name,
+)
 from reil.supervisors.nav import takeovers
-
-NAV_ENVS = {"oa": "reil/NavObstacleAvoidance-v0", "th": "reil/NavTargetHitting-v0"}
-OBS_SHAPE = (30, 40, 3)
-MAX_STEPS = 75
-TF_THRESHOLD = 0.5
-DEMO_CHOICES = ("last-success", "expert", "none")
-TEACHABLE_DEMOS = ("last-success", "none")
-"""What a run without the simulated supervisor's demonstrations can use (teleop, record, offline)."""
-PROTOCOLS = ("online", "teleop", "record", "offline")
-MEMORY_CAPACITY = 100
-"""Sequences a teleop / record run keeps (a ring beyond; SPEC 4's online runs have 100 episodes)."""
-
-PRESETS: dict[str, dict] = {
-    "paper": {},
-    # Sizes meant for a CPU, those of docs/results/nav (the paper's need a GPU: about 5 s a
-    # minibatch here). With these the offline BC probe learns the supervisor's speed in about 50
-    # updates; between episodes the paper's 10 epochs are 10 minibatch updates while the memory
-    # holds up to 8 episodes. `chunk_blocks=1`: a chunk is rounded up to whole blocks, so larger
-    # chunks would train more than the schedule asks for.
-    "cpu": dict(latent=16, tc_length=8, tc_filters=8, critic_hidden=16, batch_size=8, chunk_blocks=1),
-}
-
-
-@dataclass(frozen=True)
-class NavSettings:
-    """Everything that decides a navigation learner and protocol, besides the algorithm.
-    Defaults are the paper's (SPEC 4, 5: the "paper" preset); `from_preset("cpu")` the CPU sizes.
-    Recorded with every result and run directory."""
-
-    latent: int = 100
-    tc_length: int = 75
-    tc_filters: int = 30
-    critic_hidden: int = 100
-    batch_size: int = 32
-    epochs_per_episode: int = 10
-    prev_action: bool = False
-    """Does feeding the executed `a_{t-1}` beside `f_demo_{t-1}` help the policy? The paper's
-    MimeticSNAIL feeds `f_demo_{t-1}` only (False); no committed run has tried True."""
-    chunk_blocks: int = 4
-    length_buckets: int = 1
-    """Updates compute over their minibatch cut after its longest sequence, rounded up to one of
-    this many lengths (`SequenceLearner.length_buckets`; 1: the whole 151-frame slots). The same
-    maths on fewer frames, but each cut length compiles once, and a minibatch is cut only as far
-    as its longest sequence. On a finished 100-episode TH memory 8 lengths take 0.69 of the time
-    per block, after 108 s of compiling; on OA every draw needs all 151 frames. It stays opt-in:
-    the cuts change rounding, so the default keeps committed results reproducible (docs/snail.md)."""
-    demo: str = "last-success"
-    max_steps: int = MAX_STEPS
-    config: dict = field(default_factory=dict)
-    """Other `ReILConfig` fields, over the paper's navigation table (`--set alpha=0.1`)."""
-
-    SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets",)
-    """Settings that change how fast updates run, not the protocol, so a run may be continued with
-    other values (`online_run_dir`) and merged into one table (`reil bench nav --merge`).
-    length_buckets only skips padding. Not chunk_blocks: the number of chunks sets how the PRNG
-    key is split, so it changes which minibatches are drawn."""
-
-    @classmethod
-    def protocol(cls, settings: dict) -> dict:
-        """A settings dict (`to_dict`) without the `SPEED_ONLY` ones: what decides which run it is."""
-        return {k: v for k, v in settings.items() if k not in cls.SPEED_ONLY}
-
-    @classmethod
-    def from_preset(cls, preset: str = "paper", **overrides) -> "NavSettings":
-        """A preset with field overrides; a `ReILConfig` field goes into `config` (one namespace
-        for `--set`: every sequence-learner and config field)."""
-        if preset not in PRESETS:
-            raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-        own = {f.name for f in dataclasses.fields(cls)} - {"config"}
-        config_fields = {f.name for f in dataclasses.fields(ReILConfig)} - {"algo"}
-        unknown = sorted(set(overrides) - own - config_fields)
-        if unknown:
-            raise ValueError(f"unknown navigation setting(s) {', '.join(unknown)}; choose from "
-                             f"{', '.join(sorted(own | config_fields))}")
-        mine = {k: v for k, v in overrides.items() if k in own}
-        config = {k: v for k, v in overrides.items() if k not in own}
-        return cls(**{**PRESETS[preset], **mine, "config": config})
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "NavSettings":
-        return cls(**d)
-
-    def __post_init__(self):
-        if self.demo not in DEMO_CHOICES:
-            raise ValueError(f"demo must be one of {', '.join(DEMO_CHOICES)}, got {self.demo!r}")
-        for name in ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "chunk_blocks",
-                     "length_buckets", "max_steps"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.epochs_per_episode < 0:
-            raise ValueError(f"epochs_per_episode must be >= 0, got {self.epochs_per_episode}")
-        if self.max_steps > MAX_STEPS:
-            raise ValueError(f"max_steps must be <= the environments' limit {MAX_STEPS}, got {self.max_steps}")
-
-    @property
-    def seq_len(self) -> int:
-        # a demonstration is itself at most one episode long
-        demo = 0 if self.demo == "none" else self.max_steps
-        return demo + self.max_steps + 1
-
-    def is_paper(self) -> bool:
-        """The paper's learner, schedule and episode length (how updates are chunked aside)."""
-        paper = NavSettings(demo=self.demo, chunk_blocks=self.chunk_blocks, length_buckets=self.length_buckets)
-        return self == paper
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
 
 def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
     config = make_config(algo, "nav", **{**settings.config, "batch_size": settings.batch_size,
@@ -200,21 +94,6 @@ def init_fn(learner: SequenceLearner):
     """`jit(learner.init)`, one per learner description: runs and evaluations of one
     configuration compile it once."""
     return jax.jit(learner.init)
-
-
-def parse_tasks(text: str | Sequence[str]) -> tuple[str, ...]:
-    """`"oa,th"` / `"nav-oa"` / `["oa"]` as short task names, checked."""
-    items = text.split(",") if isinstance(text, str) else list(text)
-    tasks = tuple(t.strip().removeprefix("nav-") for t in items if t.strip())
-    bad = [t for t in tasks if t not in NAV_ENVS]
-    if not tasks or bad:
-        raise ValueError(f"unknown navigation task(s) {', '.join(bad) or repr(text)}; choose from {', '.join(NAV_ENVS)}")
-    return tasks
-
-
-def task_name(tasks: Sequence[str]) -> str:
-    """`run.json`'s `task`: `nav-oa`, or `nav-oa,nav-th` for a multi-task run."""
-    return ",".join(f"nav-{t}" for t in tasks)
 
 
 def make_env(task: str):
@@ -386,12 +265,25 @@ def run_spec(tasks: Sequence[str], algo: str, seed: int, settings: NavSettings, 
         raise ValueError(f"demo {settings.demo!r} is not available here; choose from {', '.join(TEACHABLE_DEMOS)}")
     if memory_capacity < 1:
         raise ValueError(f"memory capacity must be >= 1 sequence, got {memory_capacity}")
+    check_sequence_memory(memory_capacity, settings)
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     config = make_learner(algo, settings).config.to_dict()
     return {"task": task_name(tasks), "algo": algo, "seed": int(seed), "budget": None, "config": config,
             "nav": {"protocol": protocol, "tasks": list(tasks), "episodes": None if episodes is None else int(episodes),
                     "settings": settings.to_dict(), "memory_capacity": int(memory_capacity), **extra}}
+
+
+def check_sequence_memory(capacity: int, settings: NavSettings) -> None:
+    """The sequence memory (uint8 frames, float32 rest: `sequence_memory_init`) must fit the replay
+    memory's limit, `reil.data.buffer.MEMORY_LIMIT_BYTES` (which says why)."""
+    from reil.data.buffer import MEMORY_LIMIT_BYTES
+
+    per = settings.seq_len * (int(np.prod(OBS_SHAPE)) + 4 * (2 + 4)) + 8
+    if int(capacity) * per > MEMORY_LIMIT_BYTES:
+        raise ValueError(f"a memory of {capacity} sequences of {per} bytes is {capacity * per / 2**30:.1f} GiB, over the "
+                         f"limit of {MEMORY_LIMIT_BYTES / 2**30:.0f} GiB (reil.data.buffer.MEMORY_LIMIT_BYTES); "
+                         f"at most {MEMORY_LIMIT_BYTES // per} sequences here")
 
 
 def is_nav_run(rd: RunDir) -> bool:
@@ -448,9 +340,11 @@ class NavRun:
     """One navigation run: its learner state, sequence memory, demonstrations, counters and rows,
     and the run directory they are kept in (`rd`; None: in memory only, from `spec`).
 
-    `resume=False` only reads the run directory (`reil eval`): its metrics stay as they are."""
+    `resume=False` only reads the run directory (`reil eval`): its metrics stay as they are;
+    otherwise what lies beyond the checkpoint goes (`RunDir.reconcile`; `dataset`: the one a
+    recording session appends to)."""
 
-    def __init__(self, rd: RunDir | None, spec: dict | None = None, *, resume: bool = True):
+    def __init__(self, rd: RunDir | None, spec: dict | None = None, *, resume: bool = True, dataset=None):
         run = spec if spec is not None else rd.run
         nav = run["nav"]
         self.rd, self.run = rd, run
@@ -476,8 +370,10 @@ class NavRun:
             self.demos = {t: unpad_demo(padded[t], int(counters["demo_len"][t])) for t in self.tasks}
             self.counters = {**self.counters, **counters}
             if resume:
-                rd.truncate_metrics(self.counters["episodes"])
+                rd.reconcile(self.counters, dataset, next_seed=episode_seed(self.seed, int(self.counters["episodes"])))
             self.episodes = [m["row"] for m in rd.read_metrics()[:self.counters["episodes"]]]
+        elif rd is not None and resume:
+            rd.reconcile(None, dataset, next_seed=episode_seed(self.seed, 0))
         self.restored = int(self.counters["episodes"])
         """Episodes loaded from the checkpoint rather than run by this process."""
         self.wall_s = float(self.counters["wall_time_s"])
@@ -528,7 +424,7 @@ class NavRun:
         if self.learner.config.epochs_per_episode > 0:
             state, _ = self.learner.train_chunk(self.state, memory, epochs_key(self.seed, 0))
             all_finite(state.actor)
-        import tensorboardX  # noqa: F401  (end_episode's writer; a slow first import)
+        import tensorboardX.proto.event_pb2  # noqa: F401  (end_episode's scalar writer; a slow first import)
 
     # ----------------------------------------------------------------- between episodes
     def learn(self, ep: Episode, index: int, task: str, demo: dict | None, *, agent=None, train: bool = True) -> dict:
@@ -865,62 +761,6 @@ def queue_run(run: NavRun, queue: Sequence[str], *, seed: int = 0, threshold: fl
 
 
 # ---------------------------------------------------------------------- command-line options
-# The navigation learner's options, the same in every command that makes a navigation learner
-# (`reil train nav-oa|nav-th`, `reil train --offline`, `reil teleop nav`, `reil record nav-oa`,
-# `reil bench nav`, `reil run --tasks`): a preset (`PRESETS`), a flag per size, and
-# `--set KEY=VALUE` for every other `NavSettings` or `ReILConfig` field. Here, below the
-# commands and the benchmark, so that both build them from the settings they describe.
-SIZE_FLAGS = ("latent", "tc_length", "tc_filters", "critic_hidden", "batch_size", "epochs_per_episode",
-              "chunk_blocks", "length_buckets")
-
-
-def add_nav_options(p, *, preset: str, demos=None, with_set: bool = False, preset_help: str | None = None) -> None:
-    """`--preset` (default `preset`), the size flags (unset: the preset's) and `--demo`;
-    `with_set`: also `--set` (commands that have no `--set` of their own)."""
-    g = p.add_argument_group("navigation learner (a new run; a resumed run directory keeps its own)")
-    g.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help=f"model sizes: the paper's or the CPU ones of docs/results/nav (unset: {preset_help or preset})")
-    p.set_defaults(nav_default_preset=preset)
-    g.add_argument("--latent", type=int, default=None, help="latent width (paper 100, cpu 16)")
-    g.add_argument("--tc-length", type=int, default=None, help="TCBlock length (paper 75, cpu 8)")
-    g.add_argument("--tc-filters", type=int, default=None, help="TCBlock filters (paper 30, cpu 8)")
-    g.add_argument("--critic-hidden", type=int, default=None, help="critic head width (paper 100, cpu 16)")
-    g.add_argument("--batch-size", type=int, default=None, help="sequences per minibatch (paper 32, cpu 8)")
-    g.add_argument("--epochs-per-episode", type=int, default=None, help="passes over the memory after an episode (10)")
-    g.add_argument("--chunk-blocks", type=int, default=None, help="TD3 blocks per compiled training call (paper 4, cpu 1)")
-    g.add_argument("--length-buckets", type=int, default=None,
-                   help="updates skip the padding after a minibatch's longest sequence, cut to one of this many "
-                        "lengths (1: never; docs/snail.md)")
-    g.add_argument("--demo", choices=tuple(demos or DEMO_CHOICES), default=None,
-                   help="what conditions an episode (reil.protocols.nav; default last-success)")
-    if with_set:
-        g.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="any NavSettings or ReILConfig field, e.g. --set alpha=0.1 --set max_steps=40")
-
-
-def nav_settings(args, default_preset: str | None = None, **fixed):
-    """The `NavSettings` the options name: the preset (`--preset`, else `default_preset`, else the
-    command's), then `--set`, then the size flags and `fixed`."""
-    from reil.errors import UserError, parse_overrides
-
-    over = parse_overrides(getattr(args, "set", None))
-    for name in (*SIZE_FLAGS, "demo"):
-        v = getattr(args, name, None)
-        if v is not None:
-            over[name] = v
-    try:
-        return NavSettings.from_preset(args.preset or default_preset or args.nav_default_preset,
-                                       **{**over, **fixed})
-    except (TypeError, ValueError) as e:
-        raise UserError(str(e)) from None
-
-
-def given_nav_options(args) -> list[str]:
-    """The navigation options given on the command line (a resumed run refuses them)."""
-    names = ["preset", *SIZE_FLAGS, "demo"]
-    return [f"--{n.replace('_', '-')}" for n in names if getattr(args, n, None) is not None]
-
-
 __all__ = ["NAV_ENVS", "PRESETS", "NavSettings", "NavRun", "SequenceAgent", "make_learner", "make_env",
            "make_supervisor", "parse_tasks", "task_name", "episode_record", "as_demo", "next_demo", "nav_metrics",
            "episode_row", "expert_demo", "supervisor_record", "expert_memory", "pad_demo", "unpad_demo", "run_spec",

@@ -29,7 +29,7 @@ class NavSession(Session):
     nav: NavRun | None = None
 
     def _load_learner(self) -> None:
-        self.nav = NavRun(self.rd)
+        self.nav = NavRun(self.rd, dataset=self.dataset)
         self.config = self.nav.learner.config
         self.seed = self.nav.seed
         # one counters dict: the session's and the run's (what `NavRun.save` checkpoints)
@@ -41,6 +41,10 @@ class NavSession(Session):
         self.keep_info = True  # the episode's outcome (`success`) picks the next demonstration
         self._warm = False
         self._episode_demo = None
+
+    def _checkpoint(self) -> None:
+        if self.nav is not None:
+            self.nav.checkpoint()
 
     def _default_agent(self, act_dim: int):
         return self.nav.agent() if self.nav is not None else super()._default_agent(act_dim)

@@ -9,9 +9,12 @@ same learner. Two ways to train:
 - "background": steps are only stored; a thread (`BackgroundTrainer`) runs the U/S budget of
   updates on a snapshot of the memory, and the acting policy is refreshed between episodes.
   For a person in real time: the window never waits for the learner.
-Order at the end of an episode: dataset first, then checkpoint. A crash between the two leaves
-the episode in the dataset but not in the learner; resuming then records the next episode with
-the same episode index (and reset seed) again.
+Order at the end of an episode: dataset first, then checkpoint, which records the dataset's
+episode count (`DatasetWriter.link`; a session's start checkpoints it too, before its first
+episode). A kill between the two leaves the episode in the dataset but not in the learner; the
+resume removes it from the dataset (`RunDir.reconcile`) and records it again, so the dataset
+holds each of the run's episodes once. An episode cut by `max_steps` (or stopped by the person)
+is stored as truncated at its last step.
 """
 from __future__ import annotations
 
@@ -94,6 +97,7 @@ class Session:
         self.config: ReILConfig | None = None
         if run_dir is not None:
             self._load_learner()
+            self._link_dataset()
         act_dim = int(np.prod(env.action_space.shape))
         self.agent = agent if agent is not None else self._default_agent(act_dim)
         self.noise = StepNoise(self.seed, act_dim, start=self.counters["env_steps"])
@@ -108,13 +112,24 @@ class Session:
         run = self.rd.run
         self.config = ReILConfig.from_dict(run["config"])
         self.seed = int(run["seed"])
-        self.online, counters = open_learner(self.rd, self.env)
+        self.online, counters = open_learner(self.rd, self.env, dataset=self.dataset)
         self.counters.update(counters)
         self.rates = [m["supervised_steps"] / max(m["length"], 1) for m in self.rd.read_metrics()]
         if self.train_mode == "background":
             self.trainer = BackgroundTrainer(self.online.learner, self.online.state, self.seed,
                                              updates_done=self.counters.get("background_updates", 0), chunk=self._chunk())
             self._feed()
+
+    def _link_dataset(self) -> None:
+        """Checkpoint the dataset's episode count before the first episode into it, so that a
+        kill after that episode's append but before its checkpoint is repaired on resume."""
+        if self.dataset is None or self.counters.get("dataset") == self.dataset.link():
+            return
+        self.counters["dataset"] = self.dataset.link()
+        self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        self.rd.save_checkpoint((self.online.state, self.online.buffer), self.counters)
 
     def _default_agent(self, act_dim: int):
         return self._acting_policy() if self.online else ZeroAgent(act_dim)
@@ -160,9 +175,9 @@ class Session:
             if on_step is not None:
                 on_step(s)
 
-        quit_ = False
+        quit_, ep = False, None
         try:
-            run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
+            ep = run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
                         noise_std=self.noise_std, noise_form=self.noise_form, max_steps=self.max_steps, on_step=_on_step,
                         keep_info=self.keep_info)
         except TeleopQuit:
@@ -170,7 +185,10 @@ class Session:
         ds_index = None
         if steps:
             if self.dataset is not None:
-                ds_index = self.dataset.append_episode(steps, seed, truncate_last=quit_)
+                cut = quit_ or (ep is not None and ep.cut)
+                ds_index = self.dataset.append_episode(steps, seed, truncate_last=cut)
+                if self.rd is not None:
+                    self.counters["dataset"] = self.dataset.link()
             self._finish_episode(index, steps, quit_)
         return EpisodeResult(index, steps, quit_, ds_index)
 
