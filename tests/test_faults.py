@@ -388,3 +388,7 @@ def test_record_with_a_bad_dataset_leaves_no_run_directory(tmp_path, capsys):
                  "--run-dir", str(tmp_path / "run"), *RECORD]) == 2
     assert "corrupt dataset metadata" in _one_line(capsys)
     assert not (tmp_path / "run").exists()
+    # nor the folders above it that it made (a first run's `runs/`)
+    assert main(["record", "cartpole", "--episodes", "1", "--dataset", str(tmp_path / "bad"),
+                 "--run-dir", str(tmp_path / "runs" / "deep" / "run"), *RECORD]) == 2
+    assert not (tmp_path / "runs").exists()

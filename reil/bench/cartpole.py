@@ -1,4 +1,4 @@
-"""CartPole table of the paper (SPEC 3): every algorithm x seed, seeds vectorised in one process.
+"""CartPole table of the paper: every algorithm x seed, seeds vectorised in one process.
 
 `reil bench cartpole [--seeds 20] [--algos reil,reil-only-rl,hg-dagger,iarl] [--out DIR]
 [--budget 50000] [--jobs N]` runs the engine of `reil train cartpole` for all seeds of an
@@ -32,7 +32,7 @@ SEED_GROUP = 1  # see Protocol.seed_group: each seed computed as it is alone, so
 def add_arguments(p) -> None:
     p.add_argument("--seeds", type=int, default=20, help="seeds 0..N-1 per algorithm")
     p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
+    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated algorithm names")
     p.add_argument("--out", default="runs/bench/cartpole", help="output directory")
     p.add_argument("--budget", type=int, default=CARTPOLE.budget, help="environment steps before a run counts as failed")
     p.add_argument("--chunk", type=int, default=500, help="environment steps per compiled call (progress, early stop)")
@@ -40,18 +40,18 @@ def add_arguments(p) -> None:
     p.add_argument("--config", metavar="FILE", default=None,
                    help="a JSON or YAML mapping of config fields for every algorithm (`reil config show`); --set wins")
     p.add_argument("--success-len", type=int, default=CARTPOLE.success_len,
-                   help="consecutive agent steps that end a run (SPEC 3: 3000; smaller only for smoke tests)")
+                   help="consecutive agent steps that end a run (the paper's protocol: 3000; smaller only for smoke tests)")
     p.add_argument("--resume", action="store_true",
                    help="keep the algorithms already in --out/results.json that were run with the same seeds, "
                         "budget and config, and run only the others (the files are written after every algorithm)")
     from reil.supervisors.cartpole import D_GOOD_SETS
 
     p.add_argument("--d-good", default=SPEC_RULE["d_good"], choices=tuple(D_GOOD_SETS),
-                   help="the supervisor's acceptable set: SPEC 3's (default) or the paper text's, which bounds only "
+                   help="the supervisor's acceptable set: the protocol's four-variable box (default) or the paper text's, which bounds only "
                         "|x| and |theta| (a diagnostic of the protocol)")
     p.add_argument("--handback", type=float, default=SPEC_RULE["handback"], metavar="SCALE",
                    help="the supervisor hands back once the state is inside D_good scaled by SCALE (default 1: "
-                        "SPEC 3, the first step inside; below 1: hysteresis, a diagnostic of the protocol)")
+                        "the paper's protocol, the first step inside; below 1: hysteresis, a diagnostic of the protocol)")
     p.add_argument("--expert", default=None, metavar="CHECKPOINT",
                    help="the supervisor's expert (default: the shipped one; another is a diagnostic of the "
                         "protocol, e.g. one made by `reil expert train cartpole --seed N --out CHECKPOINT`)")

@@ -1,4 +1,4 @@
-"""Navigation table of the paper (SPEC 4): online / offline IIL with MimeticSNAIL on OA or TH.
+"""Navigation table of the paper: online / offline IIL with MimeticSNAIL on OA or TH.
 
 `reil bench nav --task oa|th --mode online|offline --algos reil,reil-only-bc,hg-dagger
 --episodes 100 --seeds 1 --out DIR` runs `reil.protocols.nav` per algorithm and seed
@@ -76,8 +76,8 @@ PAPER = {
 def add_arguments(p) -> None:
     p.add_argument("--task", default="oa", help="oa or th; several (oa,th) alternate episodes in one multi-task model")
     p.add_argument("--mode", choices=("online", "offline"), default="online")
-    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated SPEC 2 names")
-    p.add_argument("--episodes", type=int, default=100, help="online episodes per run (SPEC 4: 100)")
+    p.add_argument("--algos", default=",".join(DEFAULT_ALGOS), help="comma-separated algorithm names")
+    p.add_argument("--episodes", type=int, default=100, help="online episodes per run (the paper: 100)")
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--out", default="runs/bench/nav", help="output directory (the committed tables were written "

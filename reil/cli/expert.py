@@ -24,9 +24,9 @@ def add_parser(sub) -> None:
                         "recorded in the checkpoint's metadata")
     t.add_argument("--upright-target", type=float, default=None, metavar="MAX",
                    help="a fourth target: mean |action| near upright (`reil expert check`'s upright_mean_abs_action) "
-                        "at most MAX, for smooth labels; default: none (SPEC 3)")
+                        "at most MAX, for smooth labels; default: none (the paper's protocol)")
     t.set_defaults(handler=_train)
-    q = esub.add_parser("lqr", help="write a saturated LQR controller as an expert checkpoint (not SPEC 3's TD3 "
+    q = esub.add_parser("lqr", help="write a saturated LQR controller as an expert checkpoint (not the paper's TD3 "
                                     "expert: a model-based supervisor for diagnostics, or to start without training one)")
     q.add_argument("task", choices=["cartpole"])
     q.add_argument("--out", required=True, help="checkpoint path; give it to --expert or `reil expert check --path`")

@@ -36,10 +36,10 @@ def add_parser(sub) -> None:
 
     sup = p.add_argument_group("the simulated CartPole supervisor (recorded in run.json; a resume uses the recorded one)")
     sup.add_argument("--d-good", default=None, choices=tuple(D_GOOD_SETS),
-                     help=f"the acceptable set: SPEC 3's (default, {SPEC_RULE['d_good']!r}) or the paper text's "
+                     help=f"the acceptable set: the protocol's four-variable box (default, {SPEC_RULE['d_good']!r}) or the paper text's "
                           "(|x| and |theta| only); the same option as `reil bench cartpole`'s")
     sup.add_argument("--handback", type=float, default=None, metavar="SCALE",
-                     help="hand back inside D_good scaled by SCALE (default 1: on the first step inside, SPEC 3)")
+                     help="hand back inside D_good scaled by SCALE (default 1: on the first step inside, the paper's protocol)")
     sup.add_argument("--expert", default=None, metavar="CHECKPOINT",
                      help="the supervisor's expert (default: the shipped one); with --resume, where the run's "
                           "recorded expert lies now (its SHA-256 must match)")
@@ -57,7 +57,7 @@ def _add_nav_args(p) -> None:
 
     add_nav_options(p, preset="paper", preset_help="paper; --offline on a navigation dataset: cpu")
     p.add_argument("--episodes", type=int, default=None,
-                   help="navigation: online episodes of the run (default: the task's, SPEC 4's 100)")
+                   help="navigation: online episodes of the run (default: the task's, the paper's 100)")
 
 
 def _train_nav(args) -> int | None:
@@ -166,7 +166,7 @@ def _say_if_not_spec_supervisor(record: dict | None) -> None:
         return
     if {k: record[k] for k in SPEC_RULE} != SPEC_RULE:
         print(f"supervisor rule: D_good {record['d_good']!r}, hand-back scale {record['handback']} "
-              "(not SPEC 3's: a diagnostic)")
+              "(not the paper's: a diagnostic)")
     if not is_shipped_expert(record["expert"]):
         print(f"supervisor expert: {record['expert']['path']} (not the shipped one: a diagnostic)")
 

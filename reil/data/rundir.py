@@ -52,9 +52,12 @@ class RunDir:
         if path.exists() and any(path.iterdir()):
             raise RunDirError(f"run directory {path} already exists and is not empty (use --resume to continue it)")
         created = not path.exists()
+        # the folders this call makes (`runs/` of a first run too), so `discard_new` leaves none behind
+        made = [d for d in (path, *path.parents) if not d.exists()]
         make_dir(path)
         rd = cls(path)
         rd.created = created
+        rd._made = made
         atomic_write(path / RUN_FILE, json.dumps(run, indent=2, sort_keys=True).encode())
         return rd
 
@@ -64,7 +67,11 @@ class RunDir:
         if not self.created or {p.name for p in self.path.iterdir()} - {RUN_FILE}:
             return
         (self.path / RUN_FILE).unlink(missing_ok=True)
-        self.path.rmdir()
+        for d in getattr(self, "_made", [self.path]):
+            try:
+                d.rmdir()  # only while empty: another run may have been written beside it meanwhile
+            except OSError:
+                break
 
     @classmethod
     def open(cls, path: str | Path) -> "RunDir":

@@ -404,7 +404,7 @@ def make_protocol(config, budget: int, *, success_len: int = SUCCESS_LEN, d_good
 
     if config.epochs_per_episode:
         raise ValueError(f"{config.algo}: updates between episodes (epochs_per_episode) are not part of the "
-                         "CartPole protocol (SPEC 3 updates after every step)")
+                         "CartPole protocol (the paper's protocol updates after every step)")
     if budget < 1:
         raise ValueError(f"budget must be >= 1 environment step, got {budget}")
     if success_len < 1:
