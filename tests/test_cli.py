@@ -142,3 +142,29 @@ def test_bad_expert_train_input_is_one_line_error(tmp_path, args, needle):
     out = tmp_path / "e.msgpack"
     assert_one_line_error(reil("expert", "train", "cartpole", "--out", str(out), *args), needle)
     assert not out.exists() and not out.with_suffix(".json").exists(), "nothing may be written on bad input"
+
+
+@pytest.mark.parametrize("record,needle", [("[1, 2]", "got a list"), ("{}", "no task, algo, seed, config"),
+                                           ('{"task": "cartpole", "seed": 0}', "no algo, config"),
+                                           ('{"task": "cartpole", "algo": "reil", "seed": "0", "config": {}}',
+                                            "seed is a str")])
+def test_a_run_json_that_is_not_a_run_record_is_one_line_on_resume_and_eval(tmp_path, record, needle):
+    (tmp_path / "run.json").write_text(record)
+    for args in (("train", "--resume", str(tmp_path)), ("eval", str(tmp_path))):
+        r = reil(*args)
+        assert r.returncode == 2
+        assert_one_line_error(r, needle)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
+
+
+@pytest.mark.parametrize("sidecar", ["{}", '{"act_dim": 1}'])
+def test_an_expert_whose_sidecar_describes_no_actor_is_one_line_and_writes_nothing(tmp_path, sidecar):
+    import shutil
+
+    from reil.supervisors.cartpole import expert_path
+
+    shutil.copy(expert_path(), tmp_path / "e.msgpack")
+    (tmp_path / "e.json").write_text(sidecar)
+    r = reil("train", "cartpole", "--expert", str(tmp_path / "e.msgpack"), "--run-dir", str(tmp_path / "run"))
+    assert_one_line_error(r, "policy metadata")
+    assert not (tmp_path / "run").exists()

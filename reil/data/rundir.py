@@ -87,9 +87,11 @@ class RunDir:
     @property
     def run(self) -> dict:
         try:
-            return json.loads((self.path / RUN_FILE).read_text())
+            run = json.loads((self.path / RUN_FILE).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise RunDirError(f"corrupt {self.path / RUN_FILE}: {e}") from None
+        check_run_record(run, self.path / RUN_FILE)
+        return run
 
     # ----------------------------------------------------------------- metrics
     def append_metrics(self, row: dict) -> None:
@@ -218,3 +220,21 @@ def _check_shape(t, x):
     if np.shape(t) != np.shape(x):
         raise RunDirError(f"checkpoint does not match this configuration (array of shape {np.shape(x)}, expected {np.shape(t)})")
     return x
+
+
+# What every run.json holds, whichever command wrote it (the CartPole engine, the Python loop,
+# `reil.ReIL`, navigation, teleop, record, offline): read before any of it is used, so a file that
+# is not a run record is one line, not a KeyError deep in a resume.
+RUN_FIELDS = {"task": str, "algo": str, "seed": int, "config": dict}
+
+
+def check_run_record(run, where) -> None:
+    if not isinstance(run, dict):
+        raise RunDirError(f"{where} is not a reil run record (a JSON object), got a {type(run).__name__}")
+    missing = [k for k in RUN_FIELDS if k not in run]
+    if missing:
+        raise RunDirError(f"{where} is not a reil run record: no {', '.join(missing)}")
+    bad = [k for k, t in RUN_FIELDS.items() if not isinstance(run[k], t) or isinstance(run[k], bool)]
+    if bad:
+        raise RunDirError(f"{where}: {', '.join(f'{k} is a {type(run[k]).__name__}' for k in bad)}, not a "
+                          + ", ".join(RUN_FIELDS[k].__name__ for k in bad))

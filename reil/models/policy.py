@@ -47,8 +47,17 @@ def load_policy(path: str | Path):
         params = flax.serialization.msgpack_restore(path.read_bytes())
     except Exception as e:  # noqa: BLE001 - any decoding failure means a corrupt file
         raise ValueError(f"corrupt policy checkpoint {path}: {e}") from None
-    actor = actor_from_meta(meta)
+    missing = [k for k in POLICY_META_FIELDS if not isinstance(meta, dict) or k not in meta]
+    if missing:
+        raise ValueError(f"policy metadata {meta_path} lacks {', '.join(missing)} (not a reil policy sidecar)")
+    try:
+        actor = actor_from_meta(meta)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"policy metadata {meta_path} does not describe an actor: {e}") from None
     return params, meta, jax.jit(actor.apply)
+
+
+POLICY_META_FIELDS = ("act_dim", "hidden", "activation", "squash", "low", "high")  # what `actor_from_meta` reads
 
 
 class Policy:
