@@ -179,17 +179,32 @@ def end_episode(rd: RunDir, online: OnlineLearner, counters: dict, *, index: int
     if success_len is not None and cartpole_success(f_demo, success_len):
         counters["success"] = True
     metrics = online.scalar_metrics() if metrics is None else metrics
-    row = {"episode": index, "length": length, "supervised_steps": sup, "agent_segments": agent_segment_lengths(f_demo),
-           "env_steps_total": counters["env_steps"], "supervised_steps_total": counters["supervised_steps"],
-           "wall_time_s": counters["wall_time_s"], "terminated": bool(terminated), "cut_by_budget": bool(cut),
-           **(extra or {}), **metrics}
+    row = episode_row(counters, f_demo, index=index, terminated=terminated, cut=cut,
+                      wall_time_s=counters["wall_time_s"], metrics=metrics, extra=extra)
+    log_episode(rd, row, metrics, counters)
+    rd.flush()
+    rd.save_checkpoint((online.state, online.buffer), counters)
+    return row
+
+
+def episode_row(counters: dict, f_demo, *, index: int, terminated: bool, cut: bool, wall_time_s: float,
+                metrics: dict, extra: dict | None = None) -> dict:
+    """One metrics.jsonl row, after `counters` counted the episode: the Python loop's and the
+    CartPole engine's (`reil.protocols.cartpole`), so both run directories read alike."""
+    f_demo = np.asarray(f_demo, np.int64)
+    return {"episode": index, "length": int(f_demo.size), "supervised_steps": int(f_demo.sum()),
+            "agent_segments": agent_segment_lengths(f_demo), "env_steps_total": counters["env_steps"],
+            "supervised_steps_total": counters["supervised_steps"], "wall_time_s": wall_time_s,
+            "terminated": bool(terminated), "cut_by_budget": bool(cut), **(extra or {}), **metrics}
+
+
+def log_episode(rd: RunDir, row: dict, metrics: dict, counters: dict) -> None:
+    """The row into metrics.jsonl and the episode's TensorBoard scalars (`charts/*` and the losses)."""
+    length, sup = row["length"], row["supervised_steps"]
     rd.append_metrics(row)
     rd.log_scalars({"charts/episode_length": length, "charts/supervised_steps": sup,
                     "charts/intervention_rate": sup / max(length, 1),
                     "charts/supervised_steps_total": counters["supervised_steps"], **metrics}, counters["env_steps"])
-    rd.flush()
-    rd.save_checkpoint((online.state, online.buffer), counters)
-    return row
 
 
 def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None = None,

@@ -650,6 +650,7 @@ class _Book:
 
     def chunk_done(self, ch: Chunk, chunk: int) -> None:
         from reil.interaction.online import TrainingDiverged
+        from reil.interaction.train import episode_row, log_episode
 
         env = jax.tree.map(lambda x: np.asarray(x)[0], ch.run.env)
         if not bool(env.finite):
@@ -673,7 +674,7 @@ class _Book:
             metrics = {m: float(v[t, 0]) for m, v in log.metrics.items()}
             row = episode_row(c, f_demo, index=c["episodes"] - 1, terminated=bool(log.terminated[t, 0]),
                               cut=not log.terminated[t, 0] and length < self.p.max_episode_steps,
-                              wall_time_s=t_prev + (now - t_prev) * (k + 1) / len(active), metrics=metrics)
+                              wall_time_s=round(t_prev + (now - t_prev) * (k + 1) / len(active), 3), metrics=metrics)
             log_episode(rd, row, metrics, c)
         c["wall_time_s"] = now
         c["chunks"] = ch.index + 1
@@ -681,25 +682,6 @@ class _Book:
         one = lambda x: x[0] if x.ndim else x  # noqa: E731
         rd.flush()  # the chunk's scalars are on disk before the checkpoint that covers them
         rd.save_checkpoint((jax.tree.map(one, ch.run.learner), jax.tree.map(one, ch.run.buffer)), c)
-
-
-def episode_row(counters: dict, f_demo, *, index: int, terminated: bool, cut: bool, wall_time_s: float,
-                metrics: dict) -> dict:
-    """One metrics.jsonl row, after `counters` counted the episode."""
-    from reil.metrics.episode import agent_segment_lengths
-
-    return {"episode": index, "length": int(len(f_demo)), "supervised_steps": int(np.sum(f_demo)),
-            "agent_segments": agent_segment_lengths(f_demo), "env_steps_total": counters["env_steps"],
-            "supervised_steps_total": counters["supervised_steps"], "wall_time_s": round(wall_time_s, 3),
-            "terminated": bool(terminated), "cut_by_budget": bool(cut), **metrics}
-
-
-def log_episode(rd, row: dict, metrics: dict, counters: dict) -> None:
-    rd.append_metrics(row)
-    length, sup = row["length"], row["supervised_steps"]
-    rd.log_scalars({"charts/episode_length": length, "charts/supervised_steps": sup,
-                    "charts/intervention_rate": sup / max(length, 1),
-                    "charts/supervised_steps_total": counters["supervised_steps"], **metrics}, counters["env_steps"])
 
 
 class _Bar:
