@@ -76,7 +76,7 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     from reil.data.dataset import DatasetError, load_transitions
     from reil.data.rundir import RunDir
     from reil.interaction.online import OnlineLearner
-    from reil.interaction.seeding import learner_key, offline_key
+    from reil.interaction.seeding import offline_key, pretrain_key
     from reil.interaction.train import default_run_dir, make_learner
     from reil.tasks import TASKS
 
@@ -118,7 +118,7 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     state = online.state
     t0 = time.perf_counter()
     if config.pretrain_updates:
-        state, _ = learner.pretrain_bc(state, buffer, jax.random.fold_in(learner_key(seed), -1 & 0x7FFFFFFF),
+        state, _ = learner.pretrain_bc(state, buffer, pretrain_key(seed),
                                        config.pretrain_updates)
     done = 0
     key = offline_key(seed)

@@ -15,7 +15,7 @@ import numpy as np
 from reil.algorithms.reil import Learner, LearnerState
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.interaction.loop import Step
-from reil.interaction.seeding import learner_key, train_key
+from reil.interaction.seeding import learner_key, pretrain_key, train_key
 
 
 class TrainingDiverged(RuntimeError):
@@ -90,7 +90,7 @@ class OnlineLearner:
             raise TrainingDiverged(f"a loss became NaN/inf after environment step {self.env_steps - 1}")
 
     def pretrain(self, n_updates: int) -> dict:
-        key = jax.random.fold_in(learner_key(self.seed), -1 & 0x7FFFFFFF)
+        key = pretrain_key(self.seed)
         self.state, m = self.learner.pretrain_bc(self.state, self.buffer, key, n_updates)
         self._finite = self._finite & jnp.all(jnp.stack([jnp.isfinite(v) for v in m.values()]))
         return m

@@ -63,9 +63,10 @@ def train_key(seed: int, env_step: int) -> jax.Array:
 # an index offset, one offset per stream, so that no two streams of one seed meet in a run of
 # fewer than a million episodes.
 DEMO_EPISODE_OFFSET = 1_000_000
-"""Whole-task supervisor demonstrations (the CartPole `-pretrained` phase's
-`reil.interaction.train.PRETRAIN_EPISODE_OFFSET`; navigation's "expert" demonstrations and
-offline BC data)."""
+"""Whole-task supervisor demonstrations (the CartPole `-pretrained` phase, whose noise is that of
+seed `seed + DEMO_EPISODE_OFFSET`; navigation's "expert" demonstrations and offline BC data)."""
+PRETRAIN_BC_STREAM = -1 & 0x7FFFFFFF
+"""`pretrain_key`'s stream: BC pre-training on the demonstrations (the `-pretrained` variants)."""
 EVAL_EPISODE_OFFSET = 2_000_000
 """Evaluation episodes (`reil eval`, the navigation offline rows)."""
 QUEUE_EPISODE_OFFSET = 3_000_000
@@ -74,6 +75,11 @@ EPOCHS_STREAM = 0x7E90C
 """`epochs_key`'s stream: beside `train_key(seed, g)`, which folds in environment steps."""
 OFFLINE_STREAM = 0x0FF
 """`offline_key`'s stream (`reil train --offline`, navigation offline training)."""
+
+
+def pretrain_key(seed: int) -> jax.Array:
+    """The key of a run's BC pre-training updates (`Learner.pretrain_bc`)."""
+    return jax.random.fold_in(learner_key(seed), PRETRAIN_BC_STREAM)
 
 
 def demo_episode_seed(seed: int, index: int) -> int:

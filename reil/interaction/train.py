@@ -27,12 +27,11 @@ from reil.data.rundir import RunDir
 from reil.errors import ALGO_KEY
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner, TrainingDiverged
-from reil.interaction.seeding import StepNoise, episode_seed
+from reil.interaction.seeding import DEMO_EPISODE_OFFSET, StepNoise, demo_episode_seed, episode_seed
 from reil.metrics.episode import agent_segment_lengths, cartpole_success
 from reil.supervisors.base import AlwaysInControl, Supervisor
 from reil.tasks import TASKS, get_task
 
-PRETRAIN_EPISODE_OFFSET = 1_000_000  # seeds of demonstration episodes never meet IIL episodes'
 
 
 def default_run_dir(task: str, algo: str, seed: int, root: str | Path = "runs") -> Path:
@@ -298,10 +297,10 @@ def _finished(counters: dict, budget: int, max_episodes: int | None = None) -> b
 def _pretrain(env, online: OnlineLearner, supervisor: Supervisor, config: ReILConfig, seed: int, counters: dict):
     """Whole-task supervisor demonstrations into the memory, then BC on them alone."""
     demo = AlwaysInControl(supervisor)
-    noise = StepNoise(seed + PRETRAIN_EPISODE_OFFSET, online.learner.act_dim)
+    noise = StepNoise(seed + DEMO_EPISODE_OFFSET, online.learner.act_dim)
     k = 0
     while counters["pretrain_steps"] < config.pretrain_demo_steps:
-        ep = run_episode(env, online.policy, demo, seed=episode_seed(seed, PRETRAIN_EPISODE_OFFSET + k),
+        ep = run_episode(env, online.policy, demo, seed=demo_episode_seed(seed, k),
                          noise=noise, noise_std=config.exploration_noise,
                          noise_form=config.exploration_noise_form,
                          max_steps=config.pretrain_demo_steps - counters["pretrain_steps"],

@@ -40,7 +40,7 @@ from reil.algorithms.reil import Learner, LearnerState
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
 from reil.interaction.loop import exploration_gain, exploration_offset
-from reil.interaction.seeding import DEMO_EPISODE_OFFSET, episode_seed, learner_key, noise_table
+from reil.interaction.seeding import DEMO_EPISODE_OFFSET, episode_seed, learner_key, noise_table, pretrain_key
 from reil.models.mlp import Actor
 from reil.supervisors.cartpole import SPEC_D_GOOD, DGood, supervisor_drives
 from reil.tasks import get_task
@@ -441,12 +441,11 @@ def demonstrate(p: Protocol, run: RunState, seeds, expert_params) -> RunState:
         axes = p.state_axes().learner
         bc = jax.vmap(lambda st, buf, k: p.learner.pretrain_bc(st, buf, k, c.pretrain_updates)[0],
                       in_axes=(axes, 0, 0), out_axes=axes)
-        learner = bc(learner, out.buffer, jax.vmap(lambda k: jax.random.fold_in(k, PRETRAIN_BC_STREAM))(keys))
+        learner = bc(learner, out.buffer, jnp.stack([pretrain_key(int(s)) for s in seeds]))
     obs0 = np.stack([reset_state(int(s), 0) for s in seeds])
     return RunState(learner, out.buffer, fresh_env(p, obs0, env_steps=n, supervised_steps=n))
 
 
-PRETRAIN_BC_STREAM = -1 & 0x7FFFFFFF  # `OnlineLearner.pretrain`'s key: fold_in(PRNGKey(seed), this)
 
 
 class Chunk(NamedTuple):
