@@ -173,6 +173,12 @@ def validate(c: ReILConfig) -> None:
 AUTHORS_CODE: dict = dict(exploration_noise_form="mixture", target_noise_form="mixture",
                           twin_critic_init="copy", actor_every_update=True)
 
+# `--profile NAME` of `reil train` and `reil bench cartpole`: config fields set before `--config`
+# and `--set` (which win). 'paper': SPEC 2/3 and TD3 as the paper writes them (the defaults);
+# 'authors': every place where the authors' CartPole code reads the paper otherwise.
+PROFILES: dict[str, dict] = {"paper": {}, "authors": AUTHORS_CODE}
+DEFAULT_PROFILE = "paper"
+
 # The paper's two hyper-parameter tables. `r_int`/`r_task_min` come from the environments'
 # reward definitions (SPEC 3: R_task = r_int = 1; SPEC 4: R_task >= 1, r_int = 0).
 PAPER_HPARAMS: dict[str, dict] = {

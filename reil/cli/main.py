@@ -28,6 +28,8 @@ COMMANDS = {
     "teleop": "reil.cli.teleop",
     "record": "reil.cli.record",
     "run": "reil.cli.run_tasks",
+    "export": "reil.cli.export",
+    "robot": "reil.cli.robot",
     "config": "reil.cli.config",
 }
 
