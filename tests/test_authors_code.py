@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import kstest
 
-from reil.algorithms.config import AUTHORS_CODE, ReILConfig, make_config
+from reil.algorithms.config import AUTHORS_CODE, PROFILES, ReILConfig, make_config
 from reil.algorithms.reil import Learner
 from reil.data.buffer import Batch, buffer_add, buffer_init
 from reil.interaction.loop import exploration_gain, exploration_offset
@@ -47,10 +47,15 @@ def test_defaults_are_spec_and_td3_and_the_preset_sets_the_authors_readings():
     c = make_config("reil", "cartpole")
     assert (c.exploration_noise_form, c.target_noise_form, c.twin_critic_init, c.actor_every_update) == (
         "additive", "td3", "independent", False)
+    assert (c.critic_target_form, c.supervisor_rows, c.time_limit, c.success_rule) == (
+        "per_row", "drawn", "truncate", "consecutive")
     a = make_config("reil", "cartpole", **AUTHORS_CODE)
     assert (a.exploration_noise_form, a.target_noise_form, a.twin_critic_init, a.actor_every_update) == (
         "mixture", "mixture", "copy", True)
+    assert (a.critic_target_form, a.supervisor_rows, a.time_limit, a.success_rule) == (
+        "broadcast", "masked", "terminal", "mean_segment")
     assert ReILConfig.from_dict(a.to_dict()) == a
+    assert PROFILES["authors"] == AUTHORS_CODE and PROFILES["paper"] == {}
 
 
 @pytest.mark.parametrize("bad, message", [
@@ -170,3 +175,114 @@ def test_the_sequence_learner_refuses_the_authors_readings():
 
     with pytest.raises(ValueError, match="actor_every_update"):
         SequenceLearner(make_config("reil", "nav", actor_every_update=True), obs_shape=(8,))
+
+
+# ------------------------------------------------------------------ the three readings added last
+def test_the_broadcast_target_has_the_gradient_of_the_authors_bxb_loss():
+    """trainer.py:95, 101: `target_q = reward + discount * next_q * (1 - termination_flag)` with
+    reward and flag of shape (24,) and next_q of (24, 1) is a 24x24 matrix, and
+    `((q1 - target_q) ** 2).mean()` averages over it. Written out here in NumPy-style JAX, its
+    gradient must equal that of our (24,) broadcast target's loss."""
+    learner, state = learner_and_state(critic_target_form="broadcast")
+    b = batch()
+    rng = np.random.default_rng(2)
+    # take-overs (agent -> supervisor), a fall, and a hand-back, so rows differ in cut and reward
+    f_demo = jnp.asarray(rng.integers(0, 2, 24), jnp.float32)
+    b = b._replace(f_demo=f_demo, f_demo_next=jnp.asarray(rng.integers(0, 2, 24), jnp.float32),
+                   terminated=jnp.zeros(24).at[3].set(1.0), r_task=jnp.asarray(rng.uniform(0.5, 1.5, 24), jnp.float32))
+    z = jnp.asarray(rng.standard_normal((24, 1)), jnp.float32)
+    c = learner.config
+    low, high = -1.0, 1.0
+    noise = jnp.clip(c.target_noise * z, -c.target_noise_clip, c.target_noise_clip) * (high - low) / 2.0
+    next_a = jnp.clip(learner.pi(state.actor_target, b.next_obs) + noise, low, high)
+    next_q = jnp.min(learner.q(state.critic_target, b.next_obs, next_a), axis=0)[:, None]  # (24, 1)
+    cut = jnp.maximum(b.f_demo_next - b.f_demo, 0.0)  # Omega_int
+    term = jnp.maximum(cut, b.terminated)  # the authors' termination_flag: a take-over or done
+    reward = (1 - cut) * b.r_task + cut * c.r_int  # (24,)
+    target_q = reward + c.gamma * next_q * (1 - term)  # (24,) + (24, 1) -> (24, 24)
+    assert target_q.shape == (24, 24)
+
+    def authors_loss(critic):
+        q = learner.q(critic, b.obs, b.action)[:, :, None]  # (2, 24, 1): each critic its own loss
+        return jnp.sum(jnp.mean((q - target_q[None]) ** 2, axis=(1, 2)))
+
+    ours = jax.grad(lambda cp: learner.critic_loss(cp, state, b, z)[0])(state.critic)
+    theirs = jax.grad(authors_loss)(state.critic)
+    jax.tree.map(lambda a, t: np.testing.assert_allclose(a, t, rtol=1e-4, atol=1e-7), ours, theirs)
+    # and it is not the per-row target's gradient (rows with their own cuts differ)
+    per_row = Learner(make_config("reil", "cartpole"), 4, 1)
+    other = jax.grad(lambda cp: per_row.critic_loss(cp, state, b, z)[0])(state.critic)
+    assert not all(np.allclose(a, o, rtol=1e-3) for a, o in zip(jax.tree.leaves(ours), jax.tree.leaves(other)))
+
+
+def test_masked_supervisor_rows_average_over_the_supervised_rows_of_a_whole_memory_batch():
+    """The authors' SL trainer (trainer.py:190-216): 24 rows of the whole memory, the loss
+    `actor_se[demonstration_flag == 1].mean()`, and no step when no row is supervised."""
+    learner, state = learner_and_state("hg-dagger", supervisor_rows="masked")
+    b = batch()
+    pi = learner.pi(state.actor, b.obs)
+    sup = np.asarray(b.f_demo) == 1
+    want = float(jnp.mean(((pi - b.action) ** 2)[sup]))
+    got, _ = learner.actor_loss(state.actor, state.critic, b, use_q=False)
+    np.testing.assert_allclose(float(got), want, rtol=1e-6)
+    # a minibatch without a supervised row: the actor, its optimiser and the counter stay
+    none = b._replace(f_demo=jnp.zeros(24))
+    after, m = learner.update_actor(state, none)
+    assert leaves_equal(after._replace(step=state.step), state) and float(m["actor_updated"]) == 0.0
+    assert int(after.step) == int(state.step) + 1  # an update tried: the counter of `own_steps`
+    after, m = learner.update_actor(state, b)
+    assert not leaves_equal(after.actor, state.actor) and float(m["actor_updated"]) == 1.0
+    # the minibatch comes from the whole memory (agent rows included), not from the supervisor rows
+    batches, _ = learner.sample(memory(), jax.random.PRNGKey(0), 20)
+    assert 0.0 < float(jnp.mean(batches.f_demo)) < 1.0
+    drawn = Learner(make_config("hg-dagger", "cartpole"), 4, 1)
+    batches, _ = drawn.sample(memory(), jax.random.PRNGKey(0), 20)
+    assert float(jnp.mean(batches.f_demo)) == 1.0
+
+
+def test_the_mean_segment_success_rule_is_the_authors_avg_agn():
+    from reil.metrics.episode import cartpole_success, mean_segment_threshold
+
+    assert mean_segment_threshold(3000) == 2900
+    f = np.zeros(3000, int)
+    assert cartpole_success(f[:2900], 3000, "mean_segment") and not cartpole_success(f[:2900], 3000)
+    assert not cartpole_success(f[:2899], 3000, "mean_segment")
+    # one take-over: two segments, so 2900 agent steps are not enough (mean 1450)
+    g = np.concatenate([np.zeros(2950, int), np.ones(10, int), np.zeros(40, int)])
+    assert not cartpole_success(g, 3000, "mean_segment")
+    # a supervised start is no take-over (the supervisor took over at the reset, not from the agent)
+    h = np.concatenate([np.ones(5, int), np.zeros(2900, int)])
+    assert cartpole_success(h, 3000, "mean_segment")
+    with pytest.raises(ValueError, match="unknown success rule"):
+        cartpole_success(f, 3000, "longest")
+
+
+def _engine_steps(config_kw, t0, f_demo0=0):
+    """One engine step of the CartPole protocol at episode step `t0` (the last one when t0 = 2999)."""
+    from reil.bench.cartpole import make_protocol
+    from reil.protocols.cartpole import env_transition, fresh_env
+
+    p, _ = make_protocol("reil", 50_000, config_kw)
+    env = fresh_env(p, np.zeros((1, 4), np.float32))
+    env = jax.tree.map(lambda x: x[0], env)._replace(t=jnp.int32(t0), f_demo=jnp.int32(f_demo0))
+    a = jnp.zeros(1)
+    return env_transition(p, env, a, a, jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32))
+
+
+def test_a_terminal_time_limit_stores_a_terminal_row_with_the_authors_reward():
+    _, row, log = _engine_steps({}, 2999)
+    assert (float(row.terminated), float(row.r_task), bool(log.last)) == (0.0, 1.0, True)  # Gymnasium's truncation
+    _, row, log = _engine_steps(dict(time_limit="terminal"), 2999)
+    assert float(row.terminated) == 1.0 and bool(log.last) and not bool(log.terminated)  # no fall
+    np.testing.assert_allclose(float(row.r_task), 1.0 - 0.95, rtol=1e-6)
+    _, row, _ = _engine_steps(dict(time_limit="terminal"), 10)  # other steps are as before
+    assert (float(row.terminated), float(row.r_task)) == (0.0, 1.0)
+
+
+def test_the_engine_refuses_nothing_and_the_python_loop_refuses_the_protocol_switches():
+    from reil.interaction.online import check_loop_config
+
+    check_loop_config(make_config("reil", "cartpole", **{k: v for k, v in AUTHORS_CODE.items()
+                                                          if k not in ("time_limit", "success_rule")}))
+    with pytest.raises(ValueError, match="time_limit='terminal'.*CartPole protocol"):
+        check_loop_config(make_config("reil", "cartpole", time_limit="terminal"))

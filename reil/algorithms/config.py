@@ -90,23 +90,44 @@ class ReILConfig:
     buffer_capacity: int = 60_000
     """Rows of the replay memory (a ring), >= batch_size; bounded by `reil.data.buffer.MEMORY_LIMIT_BYTES`."""
     # --- the authors' experiment code where it reads the paper otherwise (diagnostics) ----
-    # SPEC 3 / TD3 by default. `AUTHORS_CODE` below sets all four as `ruke1ire/iil-cartpole`
+    # SPEC 3 / TD3 by default. `AUTHORS_CODE` below sets all seven as `ruke1ire/iil-cartpole`
     # (the paper's CartPole code: `model.py`, `trainer.py`, `algorithms.py`) has them.
     exploration_noise_form: NoiseForm = "additive"
     """'additive': `clip(a + noise * N(0, 1) * half range)`; 'mixture': `(1 - noise) a + noise *
-    U(low, high)`, one draw per step (the authors' `NNActor.forward(noise=...)`)."""
+    U(low, high)`, one draw per step (the authors' `NNActor.forward(noise=...)`, model.py:22-23,
+    called with noise 0.2 by algorithms.py:41, 44)."""
     target_noise_form: Literal["td3", "mixture"] = "td3"
     """'td3': `clip(pi'(s') + clip(target_noise * N(0, 1), +-target_noise_clip))`, a draw per row;
     'mixture': `(1 - target_noise) pi'(s') + target_noise * U(low, high)`, one draw per minibatch
-    (the authors' `torch.rand(1)` in the target actor's forward)."""
+    (the authors' `torch.rand(1)` in the target actor's forward, model.py:22 via trainer.py:85)."""
     twin_critic_init: Literal["independent", "copy"] = "independent"
     """'independent' draws: TD3's twins; 'copy': the second critic starts as a copy of the first,
-    as the authors' `pickle` copy does. Trained on the same rows and targets the two then stay
+    as the authors' `pickle` copy does (trainer.py:56, 59). Trained on the same rows and targets the two then stay
     equal, so `min(Q1', Q2')` is one critic."""
     actor_every_update: bool = False
     """False: the actor (BC and `alpha Q`) and the targets move every `policy_delay`-th update
     (SPEC 2, TD3). True: a BC step after every critic update, `alpha Q` joining it every
-    `policy_delay`-th, and the targets Polyak-averaged after every update (the authors' code)."""
+    `policy_delay`-th, and the targets Polyak-averaged after every update (the authors' code,
+    trainer.py:119-161)."""
+    critic_target_form: Literal["per_row", "broadcast"] = "per_row"
+    """'per_row': each row regresses on its own `y_t` (SPEC 2). 'broadcast': the authors' target,
+    whose (B,) rewards and cut flags broadcast against the (B, 1) critic output into a BxB matrix
+    (trainer.py:80-81, 95, 101): row i regresses on `mean_j R_j + gamma (1 - mean_j Omega_mix_j)
+    Q'(s'_i)`, so no row's bootstrap is cut at its own take-over or fall."""
+    supervisor_rows: Literal["drawn", "masked"] = "drawn"
+    """With `sample_from='supervisor'` (HG-DAgger): 'drawn': every minibatch is `batch_size`
+    supervisor rows; 'masked': `batch_size` rows of the whole memory, the BC loss averaged over the
+    supervisor rows among them and no update when there are none (the authors' `SL` trainer,
+    trainer.py:190-216)."""
+    time_limit: Literal["truncate", "terminal"] = "truncate"
+    """CartPole's 3000-step limit. 'truncate': the bootstrap goes on (Gymnasium's TimeLimit);
+    'terminal': the last step is terminal with task reward `1 - 0.95` (the authors' env.py:4,
+    18-32; that env defaults its own gamma to 0.95). Run by the CartPole engine only."""
+    success_rule: Literal["consecutive", "mean_segment"] = "consecutive"
+    """'consecutive': `success_len` agent steps in a row in one episode (SPEC 3). 'mean_segment':
+    an episode whose agent steps per agent segment, `agent steps / (take-overs + 1)` (the authors'
+    `avg_agn`, algorithms.py:54-57, 78), reach 29/30 of `success_len` (their `avg_agn >= 2900` of
+    3000-step episodes, train_agent_SLRL.py:75). Run by the CartPole engine only."""
 
     def __post_init__(self):
         # every value as its field's type (`reil.algorithms.fields`): "false" is False, 2.5 no int
@@ -168,10 +189,13 @@ def validate(c: ReILConfig) -> None:
         check_r_int(c.r_int, c.r_task_min, c.gamma)
 
 
-# The authors' CartPole experiment code (github.com/ruke1ire/iil-cartpole, read 2026-12-15) where
-# it reads the paper otherwise than SPEC 2/3 and TD3 do: `reil bench cartpole --authors-code`.
+# The authors' CartPole experiment code (github.com/ruke1ire/iil-cartpole at d687a53) where it
+# reads the paper otherwise than SPEC 2/3 and TD3 do, all seven places: `--profile authors`.
 AUTHORS_CODE: dict = dict(exploration_noise_form="mixture", target_noise_form="mixture",
-                          twin_critic_init="copy", actor_every_update=True)
+                          twin_critic_init="copy", actor_every_update=True, critic_target_form="broadcast",
+                          supervisor_rows="masked", time_limit="terminal", success_rule="mean_segment")
+# the two of them that are the CartPole protocol's rather than the learner's (the engine runs them)
+ENGINE_FIELDS = ("time_limit", "success_rule")
 
 # `--profile NAME` of `reil train` and `reil bench cartpole`: config fields set before `--config`
 # and `--set` (which win). 'paper': SPEC 2/3 and TD3 as the paper writes them (the defaults);

@@ -59,6 +59,15 @@ def critic_target(rew, flags: Flags, gamma: float, next_q):
     return rew + gamma * (1.0 - flags.omega_mix) * next_q
 
 
+def broadcast_critic_target(rew, flags: Flags, gamma: float, next_q):
+    """The authors' target (iil-cartpole trainer.py:80-81, 95, 101; `critic_target_form='broadcast'`):
+    `R` and `Omega_mix` of shape (B,) broadcast against the (B, 1) critic output into the BxB
+    `y_ij = R_j + gamma (1 - Omega_mix_j) Q'_i`. In the mean-squared loss row i's B targets act
+    as their mean (the same gradient), which is this (B,) target: no row's own cut or reward
+    counts, only the minibatch's mean of them."""
+    return rew.mean() + gamma * (1.0 - flags.omega_mix.mean()) * next_q
+
+
 def check_r_int(r_int: float, r_task_min: float, gamma: float) -> None:
     """Reject configurations that break `r_int < min(R_task) / (1 - gamma)` (paper Eq. 6).
 

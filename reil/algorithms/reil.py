@@ -161,7 +161,8 @@ class Learner:
         next_q = jnp.min(self.q(state.critic_target, batch.next_obs, next_action), axis=0)
         flags = F.compute_flags(batch.f_demo, batch.f_demo_next, batch.terminated, use_omega_int=c.use_omega_int)
         rew = F.reward(batch.r_task, batch.f_demo, flags, kind=c.reward, r_int=c.r_int)
-        return jax.lax.stop_gradient(F.critic_target(rew, flags, c.gamma, next_q))
+        target = F.broadcast_critic_target if c.critic_target_form == "broadcast" else F.critic_target
+        return jax.lax.stop_gradient(target(rew, flags, c.gamma, next_q))
 
     def critic_loss(self, critic_params, state: LearnerState, batch: Batch, noise):
         """Both critics regress on the same target: `sum_i mean (Q_i(s, a) - y)^2`."""
@@ -176,6 +177,9 @@ class Learner:
         pi = self.pi(actor_params, batch.obs)
         q_term = c.alpha * self.q1(critic_params, batch.obs, pi) if use_q else jnp.zeros(pi.shape[0])
         w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros(pi.shape[0])
+        if self.masks_supervisor_rows:
+            # the authors' HG-DAgger: the mean over the supervisor rows of a whole-memory minibatch
+            w = batch.f_demo * w.shape[0] / jnp.maximum(jnp.sum(batch.f_demo), 1.0)
         bc_err = jnp.sum((pi - batch.action) ** 2, axis=-1)
         loss = jnp.mean(-q_term + w * bc_err)
         return loss, {"losses/actor": loss, "losses/bc": jnp.mean(w * bc_err), "actor_updated": jnp.ones(())}
@@ -185,14 +189,29 @@ class Learner:
         return critic_step(self.config, self.critic_loss, state, batch, noise)
 
     def update_actor(self, state: LearnerState, batch: Batch, use_q: bool = True):
-        return actor_step(self.config, self.actor_loss, state, batch, use_q)
+        new, m = actor_step(self.config, self.actor_loss, state, batch, use_q)
+        if self.masks_supervisor_rows:
+            # no supervisor row in the minibatch: no step (the authors' `return`, trainer.py:208-209).
+            # A select, not a `lax.cond`: under `vmap` over seeds the update counter stays one
+            # shared number (it counts the updates tried, as `own_steps` does)
+            moved = jnp.any(batch.f_demo > 0)
+            keep = lambda n, o: jnp.where(moved, n, o)  # noqa: E731
+            new = jax.tree.map(keep, new._replace(step=state.step), state)._replace(step=new.step)
+            m = {k: jnp.where(moved, v, 0.0) for k, v in m.items()}
+        return new, m
+
+    @property
+    def masks_supervisor_rows(self) -> bool:
+        """HG-DAgger's minibatch as the authors draw it (`supervisor_rows='masked'`)."""
+        return self.config.sample_from == "supervisor" and self.config.supervisor_rows == "masked"
 
     def sample(self, buffer: ReplayBuffer, key, n_updates: int):
         """The minibatches and target-policy noise of `n_updates` updates, drawn at once (one
         gather and one RNG call per compiled call instead of one per update)."""
         c = self.config
         kb, kn = jax.random.split(key)
-        batches = buffer_sample(buffer, kb, (n_updates, c.batch_size), c.sample_from == "supervisor")
+        supervisor_only = c.sample_from == "supervisor" and not self.masks_supervisor_rows
+        batches = buffer_sample(buffer, kb, (n_updates, c.batch_size), supervisor_only)
         return batches, jax.random.normal(kn, (n_updates, c.batch_size, self.act_dim))
 
     def update_on(self, state: LearnerState, batch: Batch, noise):

@@ -36,6 +36,23 @@ def add_config_option(p) -> None:
                         "--set wins over it")
 
 
+def add_profile_option(p) -> None:
+    """`--profile NAME` (`reil.algorithms.config.PROFILES`): config fields set before `--config`
+    and `--set`. None when not given, so that `--resume` can refuse it."""
+    from reil.algorithms.config import DEFAULT_PROFILE, PROFILES
+
+    p.add_argument("--profile", default=None, choices=tuple(PROFILES),
+                   help=f"'{DEFAULT_PROFILE}' (default): the paper's equations; 'authors': every place where the "
+                        "authors' CartPole code reads them otherwise, as config switches (`reil config show` "
+                        "lists them; --config and --set win over the profile)")
+
+
+def profile_overrides(name: str | None) -> dict:
+    from reil.algorithms.config import DEFAULT_PROFILE, PROFILES
+
+    return dict(PROFILES[DEFAULT_PROFILE if name is None else name])
+
+
 def say(message: str) -> None:
     """What a long step is doing, on stderr, before it goes quiet (compiling, loading, training).
     Only on a terminal: in a pipe or a log stderr carries errors alone, one line each."""

@@ -1,11 +1,11 @@
 """`reil expert train cartpole`: train the simulated supervisor's TD3 expert (and `reil expert check`,
-`reil expert lqr`)."""
+`reil expert lqr`, `reil expert import`)."""
 from __future__ import annotations
 
 import json
 import sys
 
-from reil.algorithms.config import NOISE_FORMS  # plain data, no JAX: the parser stays quick
+from reil.algorithms.config import ACTIVATIONS, NOISE_FORMS  # plain data, no JAX: the parser stays quick
 from reil.errors import UserError, parse_overrides, user_errors
 
 
@@ -31,6 +31,16 @@ def add_parser(sub) -> None:
     q.add_argument("task", choices=["cartpole"])
     q.add_argument("--out", required=True, help="checkpoint path; give it to --expert or `reil expert check --path`")
     q.set_defaults(handler=_lqr)
+    i = esub.add_parser("import", help="convert a PyTorch actor's state dict (torch.save(actor.state_dict(), PATH), "
+                                       "nn.Linear layers with an activation between them and tanh at the end, e.g. "
+                                       "the authors' CartPole expert) to an expert checkpoint; torch is not needed")
+    i.add_argument("path", metavar="PATH.pth", help="the state dict, in torch.save's zip format (torch >= 1.6)")
+    i.add_argument("--out", required=True, help="checkpoint path (its sidecar is the same name with .json); give it "
+                                                "to --expert or `reil expert check --path`")
+    i.add_argument("--activation", choices=ACTIVATIONS, default="silu",
+                   help="the activation between the layers (a state dict does not record it); default silu, the "
+                        "authors' NNActor's")
+    i.set_defaults(handler=_import)
     c = esub.add_parser("check", help="how many of N seeded trials the expert balances for 3000 steps, how many "
                                       "of 200 edge-of-D_good states it recovers, how many of 100 parked carts it "
                                       "hands back within 50 steps, and how hard it pushes near upright")
@@ -74,6 +84,36 @@ def _lqr(args) -> int:
     with user_errors():
         record = write_lqr_expert(args.out)
     print(json.dumps({"checkpoint": str(args.out), **record}))
+    return 0
+
+
+def _import(args) -> int:
+    import hashlib
+    from pathlib import Path
+
+    from reil.models.torch_state import actor_params, linear_chain, read_state_dict
+
+    src, out = Path(args.path), Path(args.out)
+    if out.suffix == ".json":
+        raise UserError(f"--out {out}: the checkpoint's sidecar is NAME.json, so the checkpoint cannot be one; "
+                        "name it e.g. NAME.msgpack")
+    if out.resolve() == src.resolve():
+        raise UserError(f"--out {out} is the file being imported")
+    with user_errors():
+        layers = linear_chain(read_state_dict(src), str(src))
+    from reil.models.mlp import Actor
+    from reil.models.policy import actor_meta, save_policy
+
+    shapes = [{"name": l.name, "weight": list(l.weight.shape), "bias": list(l.bias.shape)} for l in layers]
+    actor = Actor(act_dim=int(layers[-1].weight.shape[0]), hidden=tuple(int(l.weight.shape[0]) for l in layers[:-1]),
+                  activation=args.activation, squash="tanh", low=-1.0, high=1.0)
+    made = {"command": "reil expert import", "source": str(src),
+            "source_sha256": hashlib.sha256(src.read_bytes()).hexdigest(), "torch_layers": shapes,
+            "obs_dim": int(layers[0].weight.shape[1])}
+    save_policy(out, actor_params(layers), actor_meta(actor, trained_with=made))
+    print(json.dumps({"checkpoint": str(out), "sidecar": str(out.with_suffix(".json")), "source": str(src),
+                      "layers": shapes, "obs_dim": made["obs_dim"], "act_dim": actor.act_dim,
+                      "hidden": list(actor.hidden), "activation": actor.activation, "squash": actor.squash}))
     return 0
 
 

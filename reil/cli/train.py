@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from reil.cli.common import add_config_option, config_overrides, user_errors
+from reil.cli.common import add_config_option, add_profile_option, config_overrides, profile_overrides, user_errors
 from reil.cli.main import UserError
 
 DEFAULT_ALGO, DEFAULT_SEED = "reil", 0
@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
     p.add_argument("--budget", type=int, default=None, help="environment-step budget (default: the task's)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field, e.g. --set beta=0.2")
     add_config_option(p)
+    add_profile_option(p)
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue a stopped run exactly: its run.json keeps algorithm, seed, budget, config and "
                         "supervisor rule, so the options that set them are refused (--expert says where its expert lies)")
@@ -130,7 +131,7 @@ def _train_nav(args) -> int | None:
 # Options a resumed run would otherwise ignore: run.json keeps what they set, and `--resume`
 # continues bit for bit. Not --budget either: a run that stopped at its budget cut its last
 # episode there, so going on would not be the run a larger budget gives from the start.
-RESUME_REFUSES = ("algo", "seed", "run_dir", "budget", "set", "config", "offline", "d_good", "handback",
+RESUME_REFUSES = ("algo", "seed", "run_dir", "budget", "set", "config", "profile", "offline", "d_good", "handback",
                   "episodes", "epochs", "memory")
 
 
@@ -150,9 +151,12 @@ def _engine_check(expert):
     """What `reil.protocols.cartpole` refuses of a CartPole run (budget below the demonstrations,
     updates between episodes, the expert checkpoint itself), checked before the run directory is made."""
     def check(run: dict) -> None:
-        if run["task"] != "cartpole":
-            return
         from reil.algorithms.config import ReILConfig
+
+        if run["task"] != "cartpole":  # the Python loop's
+            from reil.interaction.online import check_loop_config
+
+            return check_loop_config(ReILConfig.from_dict(run["config"]))
         from reil.protocols.cartpole import make_protocol
 
         make_protocol(ReILConfig.from_dict(run["config"]), int(run["budget"]), expert=expert)
@@ -179,7 +183,8 @@ def run(args) -> int:
     if not args.resume:
         args.algo = DEFAULT_ALGO if args.algo is None else args.algo
         args.seed = DEFAULT_SEED if args.seed is None else args.seed
-        args.overrides = config_overrides(args.config, args.set)  # --set wins over --config
+        # the profile's fields first, then --config, then --set: the later wins
+        args.overrides = {**profile_overrides(args.profile), **config_overrides(args.config, args.set)}
     navigation = _train_nav(args)
     if navigation is not None:
         return navigation

@@ -64,12 +64,24 @@ class LearnerPolicy:
         return np.asarray(self.owner.learner.act(self.owner.state.actor, jnp.asarray(obs, jnp.float32)))
 
 
+def check_loop_config(c) -> None:
+    """The Python loop runs the learner's switches, not the CartPole protocol's (`ENGINE_FIELDS`:
+    the authors' time limit and success rule), which only the CartPole engine runs."""
+    from reil.algorithms.config import ENGINE_FIELDS, ReILConfig
+
+    changed = [f"{f}={getattr(c, f)!r}" for f in ENGINE_FIELDS if getattr(c, f) != getattr(ReILConfig(), f)]
+    if changed:
+        raise ValueError(f"{', '.join(changed)}: the CartPole protocol's switches, run by `reil train cartpole` and "
+                         "`reil bench cartpole` only")
+
+
 class OnlineLearner:
     def __init__(self, learner: Learner, seed: int, state: LearnerState | None = None,
                  buffer: ReplayBuffer | None = None, env_steps: int = 0):
         self.learner = learner
         self.seed = seed
         c = learner.config
+        check_loop_config(c)
         self.state = state if state is not None else learner.init(learner_key(seed))
         self.buffer = buffer if buffer is not None else buffer_init(c.buffer_capacity, learner.obs_dim, learner.act_dim)
         self.env_steps = env_steps

@@ -26,7 +26,7 @@ from reil.data.buffer import ReplayBuffer
 from reil.data.rundir import RunDir
 from reil.errors import ALGO_KEY
 from reil.interaction.loop import run_episode
-from reil.interaction.online import OnlineLearner, TrainingDiverged
+from reil.interaction.online import OnlineLearner, TrainingDiverged, check_loop_config
 from reil.interaction.seeding import DEMO_EPISODE_OFFSET, StepNoise, demo_episode_seed, episode_seed
 from reil.metrics.episode import agent_segment_lengths, cartpole_success
 from reil.supervisors.base import AlwaysInControl, Supervisor
@@ -72,6 +72,8 @@ def new_run(task_name: str, algo: str, seed: int, run_dir: str | Path | None = N
             env.close()
     if check is not None:
         check(run)
+    else:  # the Python loop will run it
+        check_loop_config(config)
     path = Path(run_dir) if run_dir is not None else default_run_dir(task_name, algo, seed)
     return RunDir.create(path, run)
 

@@ -41,6 +41,7 @@ from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
 from reil.interaction.loop import exploration_gain, exploration_offset
 from reil.interaction.seeding import DEMO_EPISODE_OFFSET, episode_seed, learner_key, noise_table, pretrain_key
+from reil.metrics.episode import mean_segment_threshold
 from reil.models.mlp import Actor
 from reil.supervisors.cartpole import SPEC_D_GOOD, DGood, supervisor_drives
 from reil.tasks import get_task
@@ -59,6 +60,8 @@ class EnvCarry(NamedTuple):
     supervised_steps: jax.Array
     agent_run: jax.Array  # current run of agent-controlled steps in this episode
     ep_max_run: jax.Array  # longest such run so far in this episode
+    ep_agent_steps: jax.Array  # agent-controlled steps so far in this episode (`success_rule='mean_segment'`)
+    ep_takeovers: jax.Array  # take-overs so far in this episode (ditto)
     success: jax.Array  # bool
     done: jax.Array  # bool: success or budget reached; the run's state is frozen from here on
     reset_overflow: jax.Array  # bool: an episode needed a reset state beyond the host's table
@@ -156,13 +159,26 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     last = terminated | truncated | (env.env_steps + 1 >= p.budget)
     f_demo_next = jnp.where(last, f_demo, drives(p, next_obs, f_demo > 0))
     f32 = jnp.float32
-    row = Batch(obs=env.obs, action=executed, r_task=jnp.asarray(R_TASK, f32), next_obs=next_obs,
-                terminated=terminated.astype(f32), f_demo=f_demo.astype(f32), f_demo_next=f_demo_next.astype(f32))
+    r_task, stored_terminal = jnp.asarray(R_TASK, f32), terminated
+    if p.config.time_limit == "terminal":  # the authors' env.py: the 3000th step is terminal, reward 1 - 0.95
+        limit = truncated & ~terminated
+        r_task = jnp.where(limit, jnp.asarray(R_TASK * (1.0 - AUTHORS_ENV_GAMMA), f32), r_task)
+        stored_terminal = terminated | limit
+    row = Batch(obs=env.obs, action=executed, r_task=r_task, next_obs=next_obs, terminated=stored_terminal.astype(f32),
+                f_demo=f_demo.astype(f32), f_demo_next=f_demo_next.astype(f32))
 
     agent_run = jnp.where(f_demo == 0, env.agent_run + 1, 0)
     ep_max_run = jnp.maximum(env.ep_max_run, agent_run)
+    ep_agent_steps = env.ep_agent_steps + (f_demo == 0)
+    ep_takeovers = env.ep_takeovers + ((f_demo == 0) & (f_demo_next > 0))  # f_demo_next == f_demo on a last step
     env_steps = env.env_steps + 1
-    success = env.success | (last & (ep_max_run >= p.success_len))
+    if p.config.success_rule == "mean_segment":
+        # the authors' `avg_agn >= 2900` (of 3000): agent steps per segment, a segment ending at
+        # each take-over and at the episode's end
+        ep_success = ep_agent_steps >= mean_segment_threshold(p.success_len) * (ep_takeovers + 1)
+    else:
+        ep_success = ep_max_run >= p.success_len
+    success = env.success | (last & ep_success)
     done = success | (env_steps >= p.budget)
     # the next episode starts from the reset of `episode_seed(seed, e + 1)`
     n_resets = reset_states.shape[0]
@@ -174,6 +190,7 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
         t=jnp.where(last, 0, env.t + 1),
         episode=episode, env_steps=env_steps, supervised_steps=env.supervised_steps + f_demo,
         agent_run=jnp.where(last, 0, agent_run), ep_max_run=jnp.where(last, 0, ep_max_run),
+        ep_agent_steps=jnp.where(last, 0, ep_agent_steps), ep_takeovers=jnp.where(last, 0, ep_takeovers),
         success=success, done=done,
         reset_overflow=env.reset_overflow | (last & ~done & (episode >= n_resets)),
         finite=env.finite,
@@ -182,6 +199,9 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     new = jax.tree.map(lambda n, o: jnp.where(active, n, o), new, env)
     return new, row, StepLog(active=active, f_demo=f_demo.astype(jnp.int8), last=last & active,
                              terminated=terminated & active, metrics={})
+
+
+AUTHORS_ENV_GAMMA = 0.95  # iil-cartpole env.py:4, the reward of its terminal time-limit step is 1 - gamma
 
 
 def drives(p: Protocol, obs, driving):
@@ -361,7 +381,8 @@ def fresh_env(p: Protocol, obs0, env_steps=None, supervised_steps=None) -> EnvCa
     zb = lambda: jnp.zeros((n,), bool)  # noqa: E731
     count = lambda x: zi() if x is None else jnp.asarray(np.broadcast_to(x, (n,)), jnp.int32)  # noqa: E731
     return EnvCarry(obs=obs0, f_demo=drives(p, obs0, zb()), t=zi(), episode=zi(), env_steps=count(env_steps),
-                    supervised_steps=count(supervised_steps), agent_run=zi(), ep_max_run=zi(), success=zb(),
+                    supervised_steps=count(supervised_steps), agent_run=zi(), ep_max_run=zi(), ep_agent_steps=zi(),
+                    ep_takeovers=zi(), success=zb(),
                     done=zb(), reset_overflow=zb(), finite=jnp.ones((n,), bool))
 
 
@@ -643,8 +664,11 @@ class _Book:
         rd.reconcile(counters)  # rows and scalars written after the checkpoint go
         many = lambda tree, like: jax.tree.map(  # noqa: E731
             lambda x, t: jnp.asarray(x)[None] if t.ndim else jnp.asarray(x), tree, like)
-        carry = EnvCarry(**{k: jnp.asarray(np.asarray(v)[None], getattr(tmpl.env, k).dtype)
-                            for k, v in counters["carry"].items()})
+        # a carry field that an earlier reil did not write (the episode counters of
+        # `success_rule='mean_segment'`) starts from the template's zero
+        saved = counters["carry"]
+        carry = EnvCarry(**{k: jnp.asarray(np.asarray(saved[k])[None], getattr(tmpl.env, k).dtype) if k in saved
+                            else getattr(tmpl.env, k) for k in EnvCarry._fields})
         return counters["chunks"], RunState(many(learner, tmpl.learner), many(buffer, tmpl.buffer), carry)
 
     def chunk_done(self, ch: Chunk, chunk: int) -> None:
@@ -669,7 +693,7 @@ class _Book:
             c["episodes"] += 1
             c["env_steps"] += length
             c["supervised_steps"] += sup
-            c["success"] = c["success"] or self.success(f_demo, self.p.success_len)
+            c["success"] = c["success"] or self.success(f_demo, self.p.success_len, self.p.config.success_rule)
             metrics = {m: float(v[t, 0]) for m, v in log.metrics.items()}
             row = episode_row(c, f_demo, index=c["episodes"] - 1, terminated=bool(log.terminated[t, 0]),
                               cut=not log.terminated[t, 0] and length < self.p.max_episode_steps,
