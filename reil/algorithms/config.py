@@ -129,6 +129,14 @@ class ReILConfig:
     `avg_agn`, algorithms.py:54-57, 78), reach 29/30 of `success_len` (their `avg_agn >= 2900` of
     3000-step episodes, train_agent_SLRL.py:75). Run by the CartPole engine only."""
 
+    # --- reil-ask: the critic proposes a take-over (reil.algorithms.takeover) ------------
+    ask_within: int = 0
+    """The agent asks the supervisor to take over when the critic predicts a take-over within
+    this many steps (`steps_to_takeover <= ask_within`); 0: it never asks (the paper's ReIL)."""
+    ask_steps: int = 10
+    """An asked take-over lasts this many supervisor steps; then the supervisor's own rule
+    applies again (hand back inside `D_good`). >= 1."""
+
     def __post_init__(self):
         # every value as its field's type (`reil.algorithms.fields`): "false" is False, 2.5 no int
         for name, value in coerce_fields(type(self), {n: getattr(self, n) for n in field_types(type(self))}).items():
@@ -185,6 +193,10 @@ def validate(c: ReILConfig) -> None:
     _check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"hidden sizes must be >= 1, got {c.hidden}")
     _check(c.buffer_capacity >= c.batch_size, f"buffer_capacity must be >= batch_size, got {c.buffer_capacity}")
     _check(c.pretrain_demo_steps >= 0 and c.pretrain_updates >= 0, "pretrain sizes must be >= 0")
+    _check(c.ask_within >= 0, f"ask_within must be >= 0, got {c.ask_within}")
+    _check(c.ask_steps >= 1, f"ask_steps must be >= 1, got {c.ask_steps}")
+    if c.ask_within:
+        _check(c.critic, "ask_within needs a critic: the take-over predictor is the critic's")
     if c.critic and c.reward == "reil":
         check_r_int(c.r_int, c.r_task_min, c.gamma)
 
@@ -194,8 +206,9 @@ def validate(c: ReILConfig) -> None:
 AUTHORS_CODE: dict = dict(exploration_noise_form="mixture", target_noise_form="mixture",
                           twin_critic_init="copy", actor_every_update=True, critic_target_form="broadcast",
                           supervisor_rows="masked", time_limit="terminal", success_rule="mean_segment")
-# the two of them that are the CartPole protocol's rather than the learner's (the engine runs them)
-ENGINE_FIELDS = ("time_limit", "success_rule")
+# Fields of the CartPole protocol rather than of the learner: the authors' time limit and success
+# rule, and reil-ask's asking. The CartPole engine runs them; the Python loop refuses them.
+ENGINE_FIELDS = ("time_limit", "success_rule", "ask_within")
 
 # `--profile NAME` of `reil train` and `reil bench cartpole`: config fields set before `--config`
 # and `--set` (which win). 'paper': SPEC 2/3 and TD3 as the paper writes them (the defaults);
@@ -228,6 +241,9 @@ VARIANTS: dict[str, dict] = {
     "hg-dagger": dict(critic=False, beta=0.0, sample_from="supervisor"),
     "hg-dagger-pretrained": dict(critic=False, beta=0.0, sample_from="supervisor", **_PRETRAIN),
     "iarl": dict(reward="iarl", use_omega_int=False, beta=0.0),
+    # beyond the paper: the critic proposes a take-over before the mistake (`ask_within`); the
+    # values were chosen on seeds 100-104, not on the table's 0-19 (docs/results/cartpole-ask/)
+    "reil-ask": dict(ask_within=10, ask_steps=10),
 }
 ALGORITHMS = tuple(VARIANTS)
 ENV_FAMILIES = tuple(PAPER_HPARAMS)

@@ -136,6 +136,11 @@ class Learner:
         """The first critic alone (the actor objective uses `Q_1`, as TD3 does)."""
         return self.critic_net.apply(jax.tree.map(lambda x: x[0], critic_params), obs, action)
 
+    def value(self, state: LearnerState, obs):
+        """`min_i Q_i(s, pi(s))` of the online networks: the take-over predictor's input
+        (`reil.algorithms.takeover`)."""
+        return jnp.min(self.q(state.critic, obs, self.pi(state.actor, obs)), axis=0)
+
     @functools.partial(jax.jit, static_argnums=0)
     def act(self, actor_params, obs):
         """The deterministic policy, jitted, for the interaction loop."""

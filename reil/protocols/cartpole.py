@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reil.algorithms.reil import Learner, LearnerState
+from reil.algorithms.takeover import takeover_near
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
 from reil.interaction.loop import exploration_gain, exploration_offset
@@ -62,6 +63,7 @@ class EnvCarry(NamedTuple):
     ep_max_run: jax.Array  # longest such run so far in this episode
     ep_agent_steps: jax.Array  # agent-controlled steps so far in this episode (`success_rule='mean_segment'`)
     ep_takeovers: jax.Array  # take-overs so far in this episode (ditto)
+    asked_left: jax.Array  # supervisor steps still owed to an asked take-over (reil-ask)
     success: jax.Array  # bool
     done: jax.Array  # bool: success or budget reached; the run's state is frozen from here on
     reset_overflow: jax.Array  # bool: an episode needed a reset state beyond the host's table
@@ -81,6 +83,8 @@ class StepLog(NamedTuple):
     f_demo: jax.Array  # int8
     last: jax.Array  # the step ended an episode
     terminated: jax.Array  # ... by a fall (not the time limit or the budget)
+    asked: jax.Array  # the agent asked for the take-over that starts on the next step (reil-ask)
+    value: jax.Array  # float32 `min_i Q_i(s_t, pi(s_t))` before the step's updates (0 without a critic)
     metrics: dict  # the learner metrics of the updates after the step (zeros before the first)
 
 
@@ -140,10 +144,11 @@ class Protocol:
 
 
 # ----------------------------------------------------------------------------- the step
-def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, noise, reset_states):
+def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, noise, reset_states, asks=None):
     """The environment side of one step of one seed: swap, noise, physics, flags, episode end.
 
     `noise`: (2, act_dim), the step's scaled exploration noise as a float32 (hi, lo) pair.
+    `asks(obs)`: reil-ask's predictor, whether the agent would ask for a take-over in `obs`.
     Returns `(env', row, log)`; `row` is the transition as `step_to_row` stores it.
     """
     low, high = jnp.asarray(p.learner.low, jnp.float32), jnp.asarray(p.learner.high, jnp.float32)
@@ -157,7 +162,17 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     terminated = cartpole_failed(next_obs)
     truncated = env.t + 1 >= p.max_episode_steps
     last = terminated | truncated | (env.env_steps + 1 >= p.budget)
-    f_demo_next = jnp.where(last, f_demo, drives(p, next_obs, f_demo > 0))
+    rule_next = drives(p, next_obs, f_demo > 0)
+    asked, asked_left = jnp.zeros((), bool), env.asked_left
+    if asks is not None and not p.demo:
+        # reil-ask: the agent, driving, asks where the critic sees a take-over near and the rule
+        # would not take over anyway; the supervisor then drives `ask_steps` steps before its
+        # own rule applies again
+        owed = env.asked_left > 0
+        asked = (f_demo == 0) & (rule_next == 0) & asks(next_obs)
+        rule_next = jnp.where(owed | asked, 1, rule_next)
+        asked_left = jnp.where(asked, p.config.ask_steps - 1, jnp.where(owed, env.asked_left - 1, 0))
+    f_demo_next = jnp.where(last, f_demo, rule_next)
     f32 = jnp.float32
     r_task, stored_terminal = jnp.asarray(R_TASK, f32), terminated
     if p.config.time_limit == "terminal":  # the authors' env.py: the 3000th step is terminal, reward 1 - 0.95
@@ -191,6 +206,7 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
         episode=episode, env_steps=env_steps, supervised_steps=env.supervised_steps + f_demo,
         agent_run=jnp.where(last, 0, agent_run), ep_max_run=jnp.where(last, 0, ep_max_run),
         ep_agent_steps=jnp.where(last, 0, ep_agent_steps), ep_takeovers=jnp.where(last, 0, ep_takeovers),
+        asked_left=jnp.where(last, 0, asked_left),
         success=success, done=done,
         reset_overflow=env.reset_overflow | (last & ~done & (episode >= n_resets)),
         finite=env.finite,
@@ -198,7 +214,8 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
     active = ~env.done
     new = jax.tree.map(lambda n, o: jnp.where(active, n, o), new, env)
     return new, row, StepLog(active=active, f_demo=f_demo.astype(jnp.int8), last=last & active,
-                             terminated=terminated & active, metrics={})
+                             terminated=terminated & active, asked=asked & ~last & active,
+                             value=jnp.zeros((), jnp.float32), metrics={})
 
 
 AUTHORS_ENV_GAMMA = 0.95  # iil-cartpole env.py:4, the reward of its terminal time-limit step is 1 - gamma
@@ -248,7 +265,12 @@ def seed_step(p: Protocol, run: RunState, g, live, noise, reset_states, base_key
     low, high = jnp.asarray(learner.low, jnp.float32), jnp.asarray(learner.high, jnp.float32)
     agent_action = jnp.clip(learner.pi(run.learner.actor, run.env.obs), low, high)
     expert_action = jnp.clip(p.expert.apply(expert_params, run.env.obs), low, high)
-    env, row, log = env_transition(p, run.env, agent_action, expert_action, noise, reset_states)
+    asks = None
+    if c.ask_within:
+        asks = lambda obs: takeover_near(learner.value(run.learner, obs[None])[0], c.gamma, c.ask_within)  # noqa: E731
+    env, row, log = env_transition(p, run.env, agent_action, expert_action, noise, reset_states, asks)
+    if c.critic:  # the predictor's reading of every step, for its precision and recall
+        log = log._replace(value=learner.value(run.learner, run.env.obs[None])[0])
     active = log.active
     buffer = buffer_add_masked(run.buffer, row, active)
 
@@ -382,7 +404,7 @@ def fresh_env(p: Protocol, obs0, env_steps=None, supervised_steps=None) -> EnvCa
     count = lambda x: zi() if x is None else jnp.asarray(np.broadcast_to(x, (n,)), jnp.int32)  # noqa: E731
     return EnvCarry(obs=obs0, f_demo=drives(p, obs0, zb()), t=zi(), episode=zi(), env_steps=count(env_steps),
                     supervised_steps=count(supervised_steps), agent_run=zi(), ep_max_run=zi(), ep_agent_steps=zi(),
-                    ep_takeovers=zi(), success=zb(),
+                    ep_takeovers=zi(), asked_left=zi(), success=zb(),
                     done=zb(), reset_overflow=zb(), finite=jnp.ones((n,), bool))
 
 

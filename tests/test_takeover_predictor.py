@@ -1,0 +1,72 @@
+"""reil-ask's take-over predictor (`reil.algorithms.takeover`) and the engine's asked take-overs."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reil.algorithms.config import make_config
+from reil.algorithms.takeover import steps_to_takeover, takeover_near
+
+
+@pytest.mark.parametrize("k", [1, 5, 10, 37, 250])
+def test_the_value_of_k_steps_before_a_takeover_reads_back_as_k(k):
+    gamma = 0.99
+    q = sum(gamma ** i for i in range(k))  # R_task = r_int = 1 on each of the k steps, then the cut
+    np.testing.assert_allclose(float(steps_to_takeover(q, gamma)), k, rtol=1e-4)
+    assert bool(takeover_near(q * (1 - 1e-6), gamma, k)) and not bool(takeover_near(q * 1.001, gamma, k))
+    # another per-step reward r scales Q and nothing else
+    np.testing.assert_allclose(float(steps_to_takeover(2.5 * q, gamma, r_step=2.5)), k, rtol=1e-4)
+
+
+def test_never_corrected_is_infinite_and_a_nonpositive_value_is_now():
+    assert float(steps_to_takeover(1 / (1 - 0.99), 0.99)) == np.inf
+    assert float(steps_to_takeover(150.0, 0.99)) == np.inf
+    assert float(steps_to_takeover(0.0, 0.99)) == 0.0 and float(steps_to_takeover(-3.0, 0.99)) == 0.0
+
+
+def test_reil_ask_is_a_variant_and_needs_a_critic():
+    c = make_config("reil-ask", "cartpole")
+    assert c.ask_within > 0 and c.ask_steps >= 1 and c.critic
+    assert make_config("reil", "cartpole").ask_within == 0  # the paper's ReIL never asks
+    with pytest.raises(ValueError, match="ask_within needs a critic"):
+        make_config("reil-only-bc", "cartpole", ask_within=5)
+    with pytest.raises(ValueError, match="ask_steps must be >= 1"):
+        make_config("reil-ask", "cartpole", ask_steps=0)
+
+
+def _walk(asks, n_steps, ask_steps=3):
+    """`n_steps` engine steps from upright with zero actions (the pole stays up for a while),
+    `asks` the predictor; returns the `f_demo` per step and the `asked` flags."""
+    from reil.bench.cartpole import make_protocol
+    from reil.protocols.cartpole import env_transition, fresh_env
+
+    p, _ = make_protocol("reil-ask", 50_000, dict(ask_steps=ask_steps))
+    env = jax.tree.map(lambda x: x[0], fresh_env(p, np.zeros((1, 4), np.float32)))
+    a, noise, resets = jnp.zeros(1), jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32)
+    f, asked = [], []
+    for _ in range(n_steps):
+        env, row, log = env_transition(p, env, a, a, noise, resets, asks)
+        f.append(int(log.f_demo))
+        asked.append(bool(log.asked))
+    return f, asked
+
+
+def test_an_asked_takeover_gives_the_supervisor_ask_steps_steps_then_its_own_rule():
+    f, asked = _walk(lambda obs: jnp.asarray(True), 9, ask_steps=3)
+    # inside D_good the rule hands back at once: agent, 3 asked supervisor steps, agent, ...
+    assert f == [0, 1, 1, 1, 0, 1, 1, 1, 0]
+    assert asked == [True, False, False, False, True, False, False, False, True]
+    f, asked = _walk(lambda obs: jnp.asarray(False), 6)
+    assert f == [0] * 6 and not any(asked)  # a predictor that sees nothing never asks
+
+
+def test_the_step_before_an_asked_takeover_is_cut_as_the_paper_cuts():
+    from reil.bench.cartpole import make_protocol
+    from reil.protocols.cartpole import env_transition, fresh_env
+
+    p, _ = make_protocol("reil-ask", 50_000)
+    env = jax.tree.map(lambda x: x[0], fresh_env(p, np.zeros((1, 4), np.float32)))
+    a = jnp.zeros(1)
+    _, row, log = env_transition(p, env, a, a, jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32),
+                                 lambda obs: jnp.asarray(True))
+    assert (float(row.f_demo), float(row.f_demo_next), bool(log.asked)) == (0.0, 1.0, True)  # Omega_int = 1
