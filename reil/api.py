@@ -20,7 +20,7 @@ from reil.data.rundir import RunDir, RunDirError
 from reil.models.policy import Policy
 from reil.supervisors.base import Supervisor
 
-__all__ = ["ReIL", "load_policy", "resolve_config"]
+__all__ = ["ReIL", "load_policy", "export_policy", "resolve_config"]
 
 
 def resolve_config(config: ReILConfig | dict | None, algo: str | None = None,
@@ -167,17 +167,134 @@ class ReIL:
         return path
 
 
-def load_policy(path: str | Path) -> Policy:
-    """The deterministic actor of a run directory's checkpoint (`reil.ReIL`, `reil train`) or of
-    a policy file (`ReIL.save_policy`, the shipped experts) as `policy(obs) -> action`."""
+def load_policy(path: str | Path):
+    """The deterministic acting policy of a run directory (`reil.ReIL`, `reil train`, navigation
+    runs), of its `checkpoint.msgpack`, of an exported file (`reil export`: `.onnx`, run by
+    onnxruntime, or `--format jax`), or of a policy file (`ReIL.save_policy`, the shipped experts).
+
+    MLP policies (CartPole, `reil.ReIL`) are `policy(obs) -> action`, NumPy in and out, one
+    observation or a batch. Navigation's sequence policy acts one episode at a time:
+    `policy.reset()`, then `policy(obs, f_demo_prev)` per tick (`reil.models.export.SequenceStepPolicy`)."""
+    from reil.data.rundir import CHECKPOINT_FILE
+
     path = Path(path)
+    if path.name == CHECKPOINT_FILE and path.is_file():
+        path = path.parent
     if path.is_dir():
-        return _policy_from_run(RunDir.open(path))
+        rd = RunDir.open(path)
+        if _is_nav_run(rd):
+            from reil.models.export import program_policy
+
+            return program_policy(run_program(rd), source=str(rd.path))
+        return _policy_from_run(rd)
+    if not path.exists():
+        raise FileNotFoundError(f"no run directory, checkpoint or policy file at {path}")
+    from reil.models.export import load_exported, read_jax_record
+
+    if path.suffix.lower() == ".onnx" or read_jax_record(path) is not None:
+        return load_exported(path)
     from reil.models.policy import actor_from_meta, load_policy as load_policy_file
 
     params, meta, _ = load_policy_file(path)
     obs_dim = meta.get("obs_dim") or _obs_dim_of(params)
     return Policy(actor_from_meta(meta), params, obs_dim, meta.get("action_shape"), meta)
+
+
+def export_policy(run_dir: str | Path, out: str | Path, fmt: str = "onnx", task: str | None = None) -> dict:
+    """`reil export`: the acting policy of `run_dir` alone, written to `out` as ONNX or a
+    `jax.export` artefact (`reil.models.export`). `task`: for a navigation run of several tasks,
+    the one whose demonstration the policy is conditioned on (default its first). Returns the
+    metadata written with it."""
+    from reil.models.export import FORMATS, export
+
+    if fmt not in FORMATS:  # before anything is read or written
+        raise ValueError(f"unknown --format {fmt!r}; choose from {', '.join(FORMATS)}")
+    program = run_program(RunDir.open(run_dir), task)
+    export(program, out, fmt)
+    return program.meta
+
+
+def _is_nav_run(rd: RunDir) -> bool:
+    from reil.protocols.nav import is_nav_run
+
+    return is_nav_run(rd)
+
+
+def run_program(rd: RunDir, task: str | None = None):
+    """The acting policy of a run directory as a `reil.models.export.Program` (what `reil
+    export` writes): the MLP actor of `reil train` / `reil.ReIL` runs, or navigation's
+    MimeticSNAIL actor conditioned on the run's demonstration of `task`."""
+    import reil
+
+    if not rd.checkpoint_path.exists():
+        raise RunDirError(f"no checkpoint in {rd.path} (the run stopped before its first episode ended): "
+                          "nothing to export")
+    run = rd.run
+    counters = rd.load_counters()
+    meta = {"reil_version": reil.__version__, "task": run["task"], "algo": run["algo"], "seed": int(run["seed"]),
+            "source": {"run_dir": str(rd.path), "episodes": int(counters.get("episodes", 0)),
+                       "env_steps": int(counters.get("env_steps", 0))}}
+    if _is_nav_run(rd):
+        return _nav_program(rd, meta, task)
+    if task is not None:
+        raise ValueError(f"--task picks a navigation run's demonstration; {rd.path} holds task {run['task']!r}")
+    from reil.models.export import mlp_program
+
+    obs, act = _run_spaces(rd)  # first: a run of a task unknown here is one line naming what to do
+    policy = _policy_from_run(rd)
+    meta = {**meta, "observation": obs, "action": act}
+    return mlp_program(policy.actor, policy.params, policy.obs_dim, meta)
+
+
+def _run_spaces(rd: RunDir) -> tuple[dict, dict]:
+    """The observation and action metadata of a run's env: its task's env (names where the env
+    declares `observation_names` / `action_names`), or the spaces a `reil.ReIL` run recorded."""
+    import gymnasium as gym
+
+    from reil.models.export import space_meta
+    from reil.tasks import TASKS
+
+    run = rd.run
+    if run["task"] in TASKS:
+        return _run_spaces_of_task(run["task"])
+    rec = run.get("env")
+    if rec is None:
+        raise RunDirError(f"{rd.path}: cannot export a run of task {run['task']!r}, which is not registered here "
+                          "and whose run.json records no spaces; register it (reil.register_task) and export with "
+                          "reil.api.export_policy in that process")
+    inf = np.full(rec["obs_dim"], np.inf, np.float32)
+    obs = space_meta(gym.spaces.Box(-inf, inf, dtype=np.float32), observation=True)
+    act = space_meta(gym.spaces.Box(np.asarray(rec["low"], np.float32).reshape(rec["action_shape"]),
+                                    np.asarray(rec["high"], np.float32).reshape(rec["action_shape"]), dtype=np.float32))
+    return {**obs, "note": "bounds not recorded by reil.ReIL runs"}, act
+
+
+def _nav_program(rd: RunDir, meta: dict, task: str | None):
+    from reil.models.export import sequence_program
+    from reil.protocols.nav import NavRun
+
+    run = NavRun(rd, resume=False)
+    task = run.tasks[0] if task is None else task.removeprefix("nav-")
+    if task not in run.tasks:
+        raise ValueError(f"--task {task}: {rd.path} holds task(s) {', '.join(run.tasks)}")
+    demo = None if run.settings.demo == "none" else run.demos.get(task)
+    obs, act = _run_spaces_of_task(f"nav-{task}")
+    meta = {**meta, "task": f"nav-{task}", "observation": obs, "action": act,
+            "demo": "none" if demo is None else f"the run's demonstration of {task}, {len(demo['action'])} steps"}
+    return sequence_program(run.learner.actor_net, run.state.actor, demo, run.settings.seq_len, meta)
+
+
+def _run_spaces_of_task(task: str) -> tuple[dict, dict]:
+    from reil.models.export import space_meta
+    from reil.tasks import TASKS
+
+    env = TASKS[task].make_env()
+    try:
+        u = env.unwrapped
+        return (space_meta(env.observation_space, getattr(u, "observation_names", None), observation=True),
+                space_meta(env.action_space, getattr(u, "action_names", None)))
+    finally:
+        env.close()
 
 
 def _policy_from_run(rd: RunDir) -> Policy:

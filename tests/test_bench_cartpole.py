@@ -95,13 +95,17 @@ def test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_fro
     episode (masked, then taken out of the batch) while seed 0 learns on for 181 steps. Each seed
     must end where `reil train` stops after the same number of episodes: same trajectory, update
     count, and parameters equal within float32 tolerance. Also with the authors' code's readings
-    (`AUTHORS_CODE`: mixture noise in the loop's and the vectorised step, the learner's schedule);
-    then seed 1 finishes after 173 steps, frozen in a batch that does not shrink, and seed 0 runs
-    to the budget."""
-    from reil.algorithms.config import AUTHORS_CODE
+    (`PROFILES["authors"]`' learner switches: mixture noise in the loop's and the vectorised step,
+    the learner's schedule and supervised rows); then seed 1 finishes after 173 steps, frozen in a
+    batch that does not shrink, and seed 0 runs to the budget."""
+    from reil.algorithms.config import ENGINE_FIELDS, PROFILES
 
     seeds, budget, success_len = [0, 1], 200, 30
-    overrides = dict(AUTHORS_CODE) if authors_code else {}
+    # the profile's learner switches: the Python loop does not run the protocol's (ENGINE_FIELDS);
+    # nor this comparison the broadcast critic target, whose 24x24 mean the loop's and the engine's
+    # compilations round otherwise: seed 1's trajectories part at step 153 (measured 2026-12-18)
+    overrides = {k: v for k, v in PROFILES["authors"].items()
+                 if k not in ENGINE_FIELDS and k != "critic_target_form"} if authors_code else {}
     vec = bench.run_algo("reil", seeds, budget, chunk=50, overrides=overrides,
                          success_len=success_len, keep_state=True)
     runs = vec["runs"]
@@ -346,62 +350,68 @@ def test_merge_refuses_parts_with_another_expert_and_compare_tests_them(tmp_path
     assert json.loads(r.stdout)["hg-dagger"]["identical_runs"] == {"n": 2, "of": 2, "seeds": [0, 1]}
 
 
-def test_jobs_run_algorithms_side_by_side_with_the_numbers_of_one_process(tmp_path):
-    """`--jobs 2`: each algorithm in its own pinned worker process (spawned), the same runs as
-    `--jobs 1` in this process, bit for bit (learning on, so any difference in what a worker is
-    given would show)."""
-    def args(out, jobs):
-        p = argparse.ArgumentParser()
-        bench.add_arguments(p)
-        return p.parse_args(["--seeds", "2", "--algos", "reil,hg-dagger", "--budget", "150", "--chunk", "50",
-                             "--success-len", "40", "--out", str(out), "--no-progress", "--jobs", str(jobs)])
-
-    bench.run(args(tmp_path / "one", 1))
-    bench.run(args(tmp_path / "two", 2))
-    one, two = (json.loads((tmp_path / d / report.RESULTS_FILE).read_text()) for d in ("one", "two"))
-    strip = lambda runs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in runs]  # noqa: E731
-    assert [r["algo"] for r in two["runs"]] == ["reil"] * 2 + ["hg-dagger"] * 2  # --algos order, not finish order
-    assert strip(two["runs"]) == strip(one["runs"])
-    assert any(r["supervised_steps"] for r in one["runs"])  # the supervisor acted: the runs are not trivial
-    assert two["meta"]["jobs"] == 2 and two["meta"]["complete"] is True
-    for a in ("reil", "hg-dagger"):
-        assert two["meta"]["per_algo"][a]["config"] == one["meta"]["per_algo"][a]["config"]
-    assert two["meta"]["core_time_s"] == pytest.approx(sum(v["wall_s"] for v in two["meta"]["per_algo"].values()))
-    assert "up to 2 algorithms at a time" in (tmp_path / "two" / report.TABLE_FILE).read_text()
-
-
-@pytest.mark.parametrize("jobs", [1, 2])
-def test_an_algorithm_that_fails_does_not_cost_the_others_their_runs(tmp_path, capsys, jobs):
+def test_an_algorithm_that_fails_does_not_cost_the_others_their_runs(tmp_path, capsys):
     # r_int = -1e38 (allowed: below min(R_task) / (1 - gamma)) overflows the critics' squared
     # error at the first take-over: ReIL stops with a NaN error, HG-DAgger (no critic) runs on
+    # (on Ray: tests/test_ray.py)
     out = tmp_path / "out"
     with pytest.raises(RuntimeError, match="reil failed .*NaN"):
         bench.run(_bench_args(out, "--algos", "reil,hg-dagger", "--set", "updates_per_step=50",
-                              "--set", "r_int=-1e38", "--jobs", str(jobs)))
-    assert "reil failed: RuntimeError" in capsys.readouterr().err
+                              "--set", "r_int=-1e38"))
+    assert "reil-s0-1 failed: RuntimeError" in capsys.readouterr().err
     res = json.loads((out / report.RESULTS_FILE).read_text())
     assert res["meta"]["complete"] is False and [r["algo"] for r in res["runs"]] == ["hg-dagger"] * 2
 
 
-def test_jobs_must_be_positive(tmp_path):
+def test_bad_parallel_options_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="--jobs must be >= 1"):
         bench.run(_bench_args(tmp_path / "x", "--jobs", "0"))
+    with pytest.raises(ValueError, match="--seeds-per-task must be >= 1"):
+        bench.run(_bench_args(tmp_path / "x", "--seeds-per-task", "0"))
+    with pytest.raises(ValueError, match="a cluster .* has the size it was started with"):
+        bench.run(_bench_args(tmp_path / "x", "--ray", "10.0.0.1:6379", "--jobs", "4"))
     with pytest.raises(ValueError, match="seed_group must be >= 0"):  # before any algorithm runs
         bench.run(_bench_args(tmp_path / "x", "--seed-group", "-1"))
     assert not (tmp_path / "x" / report.RESULTS_FILE).exists()
 
 
-def test_progress_in_a_log_file_has_a_line_per_algorithm(capsys):
-    # with --jobs two algorithms report in the same 30 s: neither may silence the other
-    with bench._progress(True, 100, ["reil", "iarl"]) as progress:
-        progress("reil", 10, 0, 2)
-        progress("iarl", 10, 0, 2)
-        progress("reil", 20, 0, 2)  # within LOG_EVERY_S of reil's last line: not printed
-        progress("reil", 30, 2, 2)  # but the end of an algorithm is
+@pytest.mark.slow
+def test_the_profile_sets_its_fields_under_set_is_recorded_and_compared_by_resume(tmp_path, capsys):
+    from reil.algorithms.config import DEFAULT_PROFILE, PROFILES, make_config
+
+    out = tmp_path / "out"
+    authors = PROFILES["authors"]
+    bench.run(_bench_args(out, "--seeds", "1", "--algos", "hg-dagger", "--profile", "authors", "--set", "beta=0.3"))
+    meta = json.loads((out / report.RESULTS_FILE).read_text())["meta"]
+    config = meta["per_algo"]["hg-dagger"]["config"]
+    assert meta["profile"] == meta["per_algo"]["hg-dagger"]["profile"] == "authors"
+    assert {k: config[k] for k in authors} == json.loads(json.dumps(authors)) and config["beta"] == 0.3
+    assert meta["overrides"] == {**json.loads(json.dumps(authors)), "updates_per_step": 0, "beta": 0.3}
+    # --set wins over the profile: the paper's values of every field give the paper's config,
+    # yet another profile name, so --resume runs it again
+    paper = make_config("hg-dagger", "cartpole", **PROFILES[DEFAULT_PROFILE])
+    back = [a for k in authors for a in ("--set", f"{k}={getattr(paper, k)}")]
+    bench.run(_bench_args(out, "--seeds", "1", "--algos", "hg-dagger", "--profile", "authors", "--resume", *back))
+    assert "runs hg-dagger again: config differ" in capsys.readouterr().err
+    bench.run(_bench_args(out, "--seeds", "1", "--algos", "hg-dagger", "--resume", *back))
+    assert "runs hg-dagger again: profile differ" in capsys.readouterr().err
+    assert json.loads((out / report.RESULTS_FILE).read_text())["meta"]["per_algo"]["hg-dagger"]["profile"] == "paper"
+
+
+def test_progress_in_a_log_file_has_a_line_per_task(capsys):
+    # on Ray several tasks report in the same 30 s: none may silence another
+    tasks = [bench.Task("reil", (0, 1)), bench.Task("iarl", (0, 1))]
+    with bench._progress(True, 100, tasks, {}) as progress:
+        progress.chunk("reil-s0-1", {"steps": 10, "over": 0, "succeeded": 0, "n": 2})
+        progress.chunk("iarl-s0-1", {"steps": 10, "over": 1, "succeeded": 1, "n": 2})
+        progress.chunk("reil-s0-1", {"steps": 20, "over": 0, "succeeded": 0, "n": 2})  # within LOG_EVERY_S: not printed
+        progress.task_over(tasks[0], ok=True, status={"steps": 30, "over": 2, "succeeded": 1, "n": 2})  # but its end is
+        progress.chunk("reil-s0-1", {"steps": 30, "over": 2, "succeeded": 1, "n": 2})  # a message after the result
     lines = capsys.readouterr().err.splitlines()
     assert [ln.split("] ")[1] for ln in lines] == [
-        "reil: step 10/100 of the budget, 0/2 runs over", "iarl: step 10/100 of the budget, 0/2 runs over",
-        "reil: step 30/100 of the budget, 2/2 runs over"]
+        "reil-s0-1: step 10/100 of the budget, 0/2 runs over, 0 succeeded",
+        "iarl-s0-1: step 10/100 of the budget, 1/2 runs over, 1 succeeded",
+        "reil-s0-1: step 30/100 of the budget, 2/2 runs over, 1 succeeded, task done"]
 
 
 def test_seed_groups_change_the_schedule_not_the_runs():

@@ -110,28 +110,92 @@ def test_kill_9_while_recording_leaves_every_completed_episode_loadable(tmp_path
     assert w.total_episodes >= n
 
 
-def test_a_foreign_minari_dataset_is_refused_in_one_line(tmp_path, capsys):
+def _plain_dataset(root, env_id, dataset_id, steps=20, seed=0):
+    """A Minari dataset made by Minari's own `DataCollector` (no reil infos), under `root`."""
+    import warnings
+
     from minari import DataCollector
 
-    env = DataCollector(gym.make("CartPole-v1"))
-    env.reset(seed=0)
-    for _ in range(20):
+    env = DataCollector(gym.make(env_id))
+    env.reset(seed=seed)
+    for _ in range(steps):
         _, _, term, trunc, _ = env.step(env.action_space.sample())
         if term or trunc:
             env.reset()
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "root")
+        os.environ["MINARI_DATASETS_PATH"] = str(root)
         try:
-            env.create_dataset("foreign/cartpole-v0", algorithm_name="random")
+            env.create_dataset(dataset_id, algorithm_name="random")
         finally:
             del os.environ["MINARI_DATASETS_PATH"]
-    rc = main(["train", "--offline", str(tmp_path / "root" / "foreign" / "cartpole-v0"), "--no-progress"])
+    return root / dataset_id
+
+
+def test_a_minari_dataset_without_box_spaces_is_refused_in_one_line(tmp_path, capsys):
+    path = _plain_dataset(tmp_path / "root", "CartPole-v1", "foreign/cartpole-v0")  # Discrete actions
+    rc = main(["train", "--offline", str(path), "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == 2 and "not a reil interaction dataset" in err
+    assert rc == 2 and "action space Discrete" in err and "Box" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_every_episode_names_its_source_and_minari_reads_the_provenance(tmp_path, monkeypatch):
+    from reil.robots import JoyTeleop, robot_supervisor
+    from reil.supervisors.cartpole import expert_record
+    from reil.supervisors.human import CARTPOLE_CONTROLS
+
+    monkeypatch.setenv("REIL_AUTHOR", "Ada")
+    env = gym.make("reil/ContinuousCartPole-v0")
+    expert = DGoodSupervisor()
+    w = DatasetWriter.open(tmp_path / "ds", env, "cartpole")
+    w.begin_source(expert, algorithm="reil", seed=3)
+    w.append_episode(run_episode(env, ZeroAgent(1), expert, seed=0, max_steps=10).steps, seed=0)
+    # a second session, another person at a joystick, no learner
+    person = robot_supervisor([JoyTeleop(CARTPOLE_CONTROLS)])
+    w2 = DatasetWriter.open(tmp_path / "ds", env, "cartpole", author="Bob", description="Bob's evening session")
+    w2.begin_source(person, algorithm=None, seed=None)
+    for i in (1, 2):
+        w2.append_episode(run_episode(env, ZeroAgent(1), person, seed=i, max_steps=5).steps, seed=i)
+
+    ds = minari.MinariDataset(tmp_path / "ds" / "data")
+    meta = ds.storage.metadata
+    assert meta["author"] == {"Ada", "Bob"}
+    a, b = meta["reil"]["sources"]
+    assert a["supervisor_kind"] == "expert" and a["supervisor_id"] == f"sha256:{expert_record()['sha256']}"
+    assert (a["author"], a["algorithm"], a["seed"], a["reil_version"]) == ("Ada", "reil", 3, reil.__version__)
+    assert b == {"author": "Bob", "supervisor_kind": "person", "supervisor_id": "Bob", "algorithm": None, "seed": None,
+                 "reil_version": reil.__version__, "description": "Bob's evening session"}
+    assert "expert" in meta["algorithm_name"] and "person" in meta["algorithm_name"]
+    assert [m["source"] for m in ds.storage.get_episode_metadata(range(3))] == [0, 1, 1]
+
+
+def test_a_dataset_named_by_a_path_gets_an_id_minari_parses(tmp_path):
+    for folder, want in (("my ds", "my_ds-v0"), ("teleop.run", "teleop_run-v0"), ("kept-v3", "kept-v3")):
+        record(tmp_path / folder, 1, max_steps=5)
+        ds = minari.MinariDataset(tmp_path / folder / "data")
+        assert ds.spec.dataset_id == want and ds.spec.version == int(want.rsplit("-v", 1)[1])
+
+
+def test_an_old_dataset_with_an_unversioned_id_is_repaired_when_appended_to(tmp_path):
+    import json
+
+    record(tmp_path / "old", 1, max_steps=5)
+    meta_path = tmp_path / "old" / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta["dataset_id"] = "old"  # what datasets named by a path held before
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(TypeError):
+        minari.MinariDataset(meta_path.parent).spec
+    record(tmp_path / "old", 1, max_steps=5)
+    assert minari.MinariDataset(meta_path.parent).spec.dataset_id == "old-v0"
+
+
+def test_a_cut_episode_ends_truncated(tmp_path):
+    _, eps = record(tmp_path / "ds", 2, max_steps=7)
+    assert all(ep.cut for ep in eps)  # the supervisor keeps CartPole up for 7 steps
+    for e in minari.MinariDataset(tmp_path / "ds" / "data").iterate_episodes():
+        assert bool(e.truncations[-1]) and not e.terminations[-1] and not e.truncations[:-1].any()
 
 
 @pytest.mark.parametrize("damage", ["metadata", "hdf5", "missing"])

@@ -51,7 +51,7 @@ def scalars_once(run_dir) -> dict:
     s = tb_scalars(run_dir)
     keys = [(tag, step) for tag, step, _ in s]
     assert len(keys) == len(set(keys)), "a TensorBoard scalar is in the run directory twice"
-    return {(tag, step): v for tag, step, v in s}
+    return {(tag, step): v for tag, step, v in s if tag != "charts/SPS"}  # a wall-clock rate, as rows drop wall_time_s
 
 
 def rows(run_dir) -> list[dict]:

@@ -50,7 +50,7 @@ def test_registered_envs_pass_gymnasium_env_checker(env_id):
     check_env(env.unwrapped, skip_render_check=False)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (30, 40, 3) and obs.dtype == np.uint8
-    assert env.render().shape == (30, 40, 3)
+    assert env.render().shape == (320, 640, 3)  # the watchable view: the camera enlarged beside the top-down map
     env.close()
 
 

@@ -462,3 +462,47 @@ def test_bench_nav_jobs_workers_send_each_episode_once_and_the_kept_ones_first(t
     res = nav._online_worker(other, lambda *msg: sent.append(msg))  # resumed: episode 0 kept, 1 new
     assert res["restored"] == 1 and [len(m[2]) for m in sent] == [2]
     assert sent[0][2] == res["episodes"] and [e["episode"] for e in res["episodes"]] == [0, 1]
+
+
+AUTHORS = dict(bc_form="euclidean", critic_action="raw", schedule="authors")
+
+
+def test_the_authors_options_reach_the_learner_and_bad_values_are_refused():
+    learner = make_learner("reil", NavSettings.from_preset("cpu", batch_size=1, **AUTHORS))
+    assert (learner.bc_form, learner.critic_action, learner.schedule, learner.replay_decay) == (
+        "euclidean", "raw", "authors", 0.005)
+    assert learner.critic_net.critic_action == "raw" and learner.config.batch_size == 1
+    default = make_learner("reil", NavSettings.from_preset("cpu"))
+    assert (default.bc_form, default.critic_action, default.schedule) == ("squared", "scaled", "td3")
+    for bad in (dict(bc_form="l1"), dict(critic_action="unit"), dict(schedule="authors", length_buckets=2),
+                dict(replay_decay=-1.0)):
+        with pytest.raises(ValueError) as e:
+            NavSettings.from_preset("cpu", **bad)
+        assert "\n" not in str(e.value)
+
+
+def test_an_older_run_directory_without_the_newer_settings_still_continues_and_another_run_is_refused(tmp_path):
+    from reil.protocols.nav import create_run, online_run_dir, run_spec
+
+    spec = run_spec(["oa"], "reil", 0, TINY, protocol="online", memory_capacity=2, episodes=2)
+    old = json.loads(json.dumps(spec))
+    for name in ("bc_form", "critic_action", "schedule", "replay_decay"):
+        del old["nav"]["settings"][name]  # a run.json written before these fields existed
+    create_run(tmp_path / "run", old).close()
+    online_run_dir(tmp_path / "run", spec).close()
+    other = run_spec(["oa"], "reil", 0, NavSettings(**{**TINY.to_dict(), "bc_form": "euclidean"}), protocol="online",
+                     memory_capacity=2, episodes=2)
+    with pytest.raises(ValueError, match="another run"):
+        online_run_dir(tmp_path / "run", other)
+
+
+@pytest.mark.slow
+def test_an_online_run_with_the_authors_learner_logs_both_gradient_norms_and_the_probes_fields(tmp_path):
+    settings = NavSettings(**{**TINY.to_dict(), "batch_size": 1, **AUTHORS})
+    run = run_online("reil", ["oa"], 2, seed=0, settings=settings, run_dir=tmp_path / "run",
+                     extra=lambda r: {"probe/episodes": len(r.episodes)})
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["probe/episodes"] for r in rows] == [1, 2]
+    assert all(r["grads/bc_action"] > 0 and math.isfinite(r["grads/q_action"]) for r in rows)
+    assert rows[-1]["grads/q_action"] > 0  # after episode 2 the epoch's second visit (of 2) takes alpha Q
+    assert len(run.episodes) == 2

@@ -1,5 +1,7 @@
 """ReIL on sequences: per-frame flags and targets, masking, the epoch schedule, the acting policy,
 and a learning check where the demonstration is what tells the task apart."""
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -234,3 +236,118 @@ def test_demonstration_lets_the_model_imitate_what_the_task_wants():
         errors[with_demo] = float(jnp.sum(m * (a[..., 0] - test.action[..., 0]) ** 2) / jnp.sum(m))
     assert errors[False] > 0.2  # without the demonstration the best guess is a = 0 (MSE 0.25)
     assert errors[True] < 0.05, errors
+
+
+# ---------------------------------------------------------------------- the authors' navigation code (issue 25)
+def authors_variant(learner, **kw):
+    """The module's learner with some of the authors' options (the same parameter shapes)."""
+    import dataclasses
+
+    return dataclasses.replace(learner, **kw)
+
+
+@pytest.mark.parametrize("bc_form", ["squared", "euclidean"])
+def test_bc_term_is_the_weighted_distance_written_out_by_hand(learner, state, bc_form):
+    lrn = authors_variant(learner, bc_form=bc_form)
+    batch = batch_of(hand_built(False), hand_built(True, seed=1))
+    _, m = lrn.actor_loss(state.actor, state.critic, batch, False)
+    a, _ = lrn.pi(state.actor, model_inputs(batch, True))
+    a, a_sup, f_demo = np.asarray(a, np.float64), np.asarray(batch.action, np.float64), np.asarray(batch.f_demo)
+    total, n = 0.0, 0
+    for b in range(2):
+        for t in range(2, 8):  # the episode's frames, after the 2-frame demonstration
+            d2 = sum((a[b, t, i] - a_sup[b, t, i]) ** 2 for i in range(2))
+            w = 1.0 if f_demo[b, t] == 1 else learner.config.beta
+            total += w * (d2 if bc_form == "squared" else math.sqrt(d2))
+            n += 1
+    np.testing.assert_allclose(float(m["losses/bc"]), total / n, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_euclidean_bc_has_a_finite_gradient_where_the_actor_matches_its_label(learner, state):
+    lrn = authors_variant(learner, bc_form="euclidean")
+    batch = batch_of(hand_built(False))
+    a, _ = lrn.pi(state.actor, model_inputs(batch, True))
+    batch = batch._replace(action=a)  # every frame's error exactly 0: sqrt's gradient there is 0/0
+    grads = jax.grad(lambda p: lrn.actor_loss(p, state.critic, batch, False)[0])(state.actor)
+    assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
+
+
+def test_scaled_critic_action_multiplies_dq_da_by_10_for_v_and_2_5_for_omega(learner, state):
+    batch = batch_of(hand_built(False))
+    inp = model_inputs(batch, True)
+    half = (np.asarray(learner.high) - np.asarray(learner.low)) / 2.0
+    np.testing.assert_allclose(1.0 / half, [10.0, 2.5])
+    raw = authors_variant(learner, critic_action="raw")
+    a = jnp.asarray(np.random.default_rng(3).uniform(-0.1, 0.1, batch.action.shape), jnp.float32)
+
+    def dq_da(lrn, a_):
+        return np.asarray(jax.grad(lambda x: jnp.sum(lrn.q(state.critic, inp, x)[0]))(a_))
+
+    # the same weights: the scaled critic at `a` is the raw one at `a / half` (symmetric bounds)
+    np.testing.assert_allclose(learner.q(state.critic, inp, a), raw.q(state.critic, inp, a / half), rtol=1e-5)
+    np.testing.assert_allclose(dq_da(learner, a), dq_da(raw, a / half) * np.array([10.0, 2.5]), rtol=1e-4, atol=1e-7)
+
+
+def test_actor_metrics_carry_the_q_and_bc_parts_gradient_norms_with_respect_to_the_actions(learner, state):
+    batch = batch_of(hand_built(False), hand_built(True, seed=1))
+    inp = model_inputs(batch, True)
+    _, m = learner.actor_loss(state.actor, state.critic, batch, True)
+    a, _ = learner.pi(state.actor, inp)
+    _, mask = segment_masks(batch.demo_len, batch.ep_len, SEQ_LEN)
+    c = learner.config
+    w = c.beta + (1.0 - c.beta) * batch.f_demo
+    by_hand = {
+        "grads/q_action": lambda x: jnp.sum(c.alpha * learner.q(state.critic, inp, x)[0] * mask) / jnp.sum(mask),
+        "grads/bc_action": lambda x: jnp.sum(w * jnp.sum((x - batch.action) ** 2, -1) * mask) / jnp.sum(mask),
+    }
+    for name, f in by_hand.items():
+        np.testing.assert_allclose(float(m[name]), float(jnp.linalg.norm(jax.grad(f)(a))), rtol=1e-5)
+    norms = learner.actor_gradient_norms(state, batch)
+    assert float(norms["grads/q_params"]) > 0 and float(norms["grads/bc_params"]) > 0
+
+
+def stored(n: int, capacity: int = 8):
+    mem = sequence_memory_init(capacity, SEQ_LEN, (3,), 2)
+    for i in range(n):
+        mem = sequence_memory_add(mem, hand_built(bool(i % 2), seed=i))
+    return mem
+
+
+def test_authors_schedule_visits_every_sequence_each_epoch_and_skips_old_ones_by_recency():
+    config = make_config("reil", "nav", batch_size=1, epochs_per_episode=3)
+    base = SequenceLearner(config, obs_shape=(3,), latent=8, tc_length=4, tc_filters=4, critic_hidden=8,
+                           prev_action=True, schedule="authors")
+    mem, key = stored(4), jax.random.PRNGKey(5)
+    every = authors_variant(base, replay_decay=0.0).authors_plan(mem, key)
+    assert len(every) == 3 * 4  # no decay: each epoch one minibatch per stored sequence
+    for e in range(3):
+        epoch = every[4 * e:4 * e + 4]
+        assert sorted(int(i[0]) for i, _, _ in epoch) == [0, 1, 2, 3]
+        assert [q for _, _, q in epoch] == [False, True, False, True]  # alpha Q on every 2nd visit
+    # a steep decay keeps only visits never made before: the newest sequence in the first epoch
+    only_new = authors_variant(base, replay_decay=50.0).authors_plan(mem, key)
+    assert [int(i[0]) for i, _, _ in only_new] == [3]
+    # the ring: after 6 sequences in 4 slots the newest is slot 1
+    assert [int(i[0]) for i, _, _ in authors_variant(base, replay_decay=50.0).authors_plan(stored(6, 4), key)] == [1]
+
+
+@pytest.mark.slow
+def test_authors_visit_is_a_critic_update_then_an_actor_update_that_moves_every_target():
+    config = make_config("reil", "nav", batch_size=1, epochs_per_episode=1, target_noise=0.0)
+    lrn = SequenceLearner(config, obs_shape=(3,), latent=8, tc_length=4, tc_filters=4, critic_hidden=8,
+                          prev_action=True, schedule="authors")
+    st = jax.jit(lrn.init)(jax.random.PRNGKey(0))
+    mem, key = stored(1), jax.random.PRNGKey(6)
+    (idx, kn, use_q), = lrn.authors_plan(mem, key)
+    assert not use_q  # the epoch's first visit: BC and f_tf only
+    got, _ = lrn.train_epochs(st, mem, key, 1)
+    batch = jax.tree.map(lambda a: a[jnp.asarray(idx)], mem.data)
+    want, _ = lrn.update_actor(lrn.update_critic(st, batch, kn)[0], batch, False)
+    # compiled against eager: Adam's first step divides rounding in tiny gradients by their own
+    # size, so the tolerance sits below one step (lr 2e-4, 5e-4) rather than at float32 rounding
+    assert_leaves_close(got, want, rtol=1e-5, atol=5e-5)
+    assert int(got.step) == 1
+    for moved, before in ((got.critic_target, st.critic_target), (got.actor_target, st.actor_target)):
+        # tau = 0.005 of one small step: a change of ~1e-6, so compared exactly
+        assert any(np.any(np.asarray(x) != np.asarray(y)) for x, y in zip(jax.tree.leaves(moved), jax.tree.leaves(before)))

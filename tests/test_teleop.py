@@ -14,7 +14,7 @@ from reil.data.dataset import DatasetWriter, load_transitions
 from reil.supervisors.human import (CARTPOLE_CONTROLS, NAV_CONTROLS, GamepadTeleop, HumanSupervisor,
                                     KeyboardTeleop)
 from reil.teleop.session import Session
-from reil.teleop.window import CARTPOLE_SCENE, PacedEnv, TeleopWindow, cartpole_scene
+from reil.teleop.window import DEFAULT_SIZE, SMALL_SIZE, PacedEnv, TeleopWindow, WatchedSupervisor, cartpole_scene
 
 FAST = 40.0  # x real time: 2000 Hz, the test runs in a blink but still goes through the window
 
@@ -30,7 +30,7 @@ def joy(kind, **kw):
 def make_session(tmp_path, devices, script, max_steps):
     """A paced CartPole session whose `script[t]` events are posted once step t is final."""
     human = HumanSupervisor(devices)
-    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    window = TeleopWindow(human, cartpole_scene, DEFAULT_SIZE)
     pygame.event.clear()
     inner = gym.make("reil/ContinuousCartPole-v0")
     ds = DatasetWriter.open(tmp_path / "ds", inner, "cartpole")
@@ -117,7 +117,7 @@ def test_escape_mid_episode_keeps_the_steps_so_far_as_a_truncated_episode(tmp_pa
 def test_pause_holds_the_episode_while_the_window_keeps_drawing(tmp_path):
     kb = KeyboardTeleop(CARTPOLE_CONTROLS)
     human = HumanSupervisor([kb])
-    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    window = TeleopWindow(human, cartpole_scene, DEFAULT_SIZE)
     pygame.event.clear()
     env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0, FAST)
     env.reset(seed=0)
@@ -149,7 +149,7 @@ def test_window_keeps_30_fps_while_the_background_learner_trains(tmp_path):
 
     rd = new_run("cartpole", "reil", 0, tmp_path / "run", {"updates_per_step": 50, "buffer_capacity": 2000})
     human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
-    window = TeleopWindow(human, cartpole_scene, CARTPOLE_SCENE)
+    window = TeleopWindow(human, cartpole_scene, DEFAULT_SIZE)
     env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0, FAST)
     session = Session(env, human, run_dir=rd, train_mode="background")
     try:
@@ -200,3 +200,145 @@ def test_fake_robot_runs_in_the_same_loop_with_its_joystick_taking_over():
     np.testing.assert_allclose(np.stack(robot.sent), np.stack([s.action for s in ep.steps]))
     np.testing.assert_allclose(robot.sent[3], [0.1, 0.0])  # the person's forward stick reached the base
     assert robot.stops >= 2  # brought to rest at reset and at the episode's end
+
+
+# --------------------------------------------------------------------------- learning from the first second
+def test_the_learner_first_updates_within_the_first_episode_and_its_status_always_moves(tmp_path):
+    from reil.interaction.train import new_run
+
+    rd = new_run("cartpole", "reil", 0, tmp_path / "run", {"buffer_capacity": 2000})
+    # a PD controller drives throughout and keeps the pole up: the episode lasts its 100 steps, 2 s
+    pd = reil.Supervisor.from_functions(lambda o: np.clip([2.0 * o[2] + 0.5 * o[3] + 0.05 * o[0] + 0.1 * o[1]], -1, 1),
+                                        takes_over=lambda o: True)
+    human = WatchedSupervisor(pd, KeyboardTeleop(CARTPOLE_CONTROLS))
+    window = TeleopWindow(human, cartpole_scene, SMALL_SIZE)
+    env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0)
+    session = Session(env, human, run_dir=rd, train_mode="background", max_steps=100)
+    statuses, updates = [], []
+
+    def on_step(s):
+        statuses.append(session.learner_status())
+        updates.append(session.trainer.updates_done)
+
+    try:
+        seconds = session.prepare()
+        assert len(seconds) == 2  # the acting step and the update, compiled before the episode
+        r = session.run_one(on_step)
+    finally:
+        session.close()
+        window.close()
+    assert len(r.steps) == 100
+    first = next((i for i, u in enumerate(updates) if u > 0), None)
+    print(f"\ncompile {[round(s, 1) for s in seconds]} s; first update done at step {first}; "
+          f"{updates[-1]} updates by step 100")
+    assert first is not None and first < len(r.steps) - 1, "no update during the first episode"
+    batch = session.config.batch_size
+    waiting = statuses[:batch - 1]  # before a minibatch is stored: a count that moves every step
+    assert all(s.startswith("waiting:") for s in waiting)
+    assert [int(s.split("(")[1].split()[0]) for s in waiting] == list(range(1, batch))
+    assert not any(s.startswith("compiling") for s in statuses)  # compiled before the episode
+    assert statuses[-1].split(":")[0] in ("training", "behind", "idle")
+
+
+@pytest.mark.parametrize("size", [DEFAULT_SIZE, SMALL_SIZE])
+def test_hud_text_stays_inside_its_panel_at_two_window_sizes(tmp_path, size):
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, size, record_video=tmp_path / "v.mp4")
+    env = gym.make("reil/ContinuousCartPole-v0")
+    window.show(np.array([0.3, 0.0, 0.1, 0.0], np.float32), env)
+    long_status = "behind: 1234567 updates, 123456 owed (next snapshot in 49 steps)"
+    window.hud.update(episode=12345, steps=2999, supervised=2999, supervised_total=9876543, hz=50.0,
+                      rates=list(np.linspace(0, 1, 60)))
+    window.learner_status = lambda: long_status
+    window._notice = ("screenshot saved: " + "/very/long/path/" * 6 + "reil-screenshot.png", float("inf"))
+    try:
+        for driving, paused in ((True, False), (False, True)):
+            window.paused = paused
+            (human.devices[0]._held.add if driving else human.devices[0]._held.discard)(pygame.K_SPACE)
+            window.frame()
+            assert window.text_rects, "nothing drawn"
+            for rect, text, bounds in window.text_rects:
+                assert bounds.contains(rect), f"{text!r} at {rect} leaves {bounds} ({size})"
+            hud = [t for r, t, b in window.text_rects if b == window.panel]
+            assert ("YOU DRIVE" if driving else "AGENT DRIVES") in hud
+            assert any("learner:" in t for t in hud) and any("screenshot" in t for t in hud)
+            assert "100%" in hud and "0%" in hud  # the intervention-rate plot's axis
+            # the take-over is also a coloured frame round the scene
+            assert tuple(window.grab()[2, 2]) == ((255, 150, 40) if driving else (255, 255, 255))
+    finally:
+        window.close()
+
+
+@pytest.mark.filterwarnings("ignore:os.fork")  # reading the video back starts ffmpeg
+def test_record_video_writes_one_frame_per_window_frame_mp4_and_gif(tmp_path):
+    import imageio.v2 as imageio
+    import imageio.v3 as iio
+
+    for name, fps, every in (("s.mp4", 30.0, 1), ("s.gif", 50.0, 2)):
+        human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+        window = TeleopWindow(human, cartpole_scene, SMALL_SIZE, max_fps=fps, record_video=tmp_path / name)
+        pygame.event.clear()
+        env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0, 2.0, start_delay_s=0.3)
+        session = Session(env, human, train_mode="none", max_steps=15)
+        r = session.run_one()
+        window.idle(0.2)
+        window.close()
+        drawn = window.frame_count
+        assert not r.quit and drawn >= 5, (len(r.steps), drawn)
+        assert window.recorder.frames == -(-drawn // every)
+        if name.endswith(".mp4"):
+            reader = imageio.get_reader(tmp_path / name)
+            frames = [f for f in reader]
+            assert reader.get_meta_data()["fps"] == pytest.approx(fps, rel=1e-3)
+            reader.close()
+        else:
+            frames = iio.imread(tmp_path / name, index=None)
+        assert len(frames) == window.recorder.frames
+        assert frames[0].shape[:2] == (SMALL_SIZE[1], SMALL_SIZE[0])
+
+
+def test_screenshot_key_saves_the_window_as_png(tmp_path):
+    import imageio.v3 as iio
+
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, SMALL_SIZE, screenshot_dir=tmp_path)
+    pygame.event.clear()
+    window.frame()
+    pygame.event.post(key(pygame.KEYDOWN, pygame.K_s))
+    window.pump()
+    window.close()
+    assert len(window.screenshots) == 1
+    assert iio.imread(window.screenshots[0]).shape == (SMALL_SIZE[1], SMALL_SIZE[0], 3)
+
+
+def test_teleop_refuses_a_video_name_it_cannot_write_and_writes_nothing(tmp_path, capsys):
+    from reil.cli.main import main
+
+    for bad in (str(tmp_path / "v.txt"), str(tmp_path / "no" / "v.mp4")):
+        assert main(["teleop", "cartpole", "--record-video", bad, "--run-dir", str(tmp_path / "run"),
+                     "--dataset", str(tmp_path / "ds")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--record-video" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow  # a learner is set up and compiled: ~10-40 s on 2 cores
+@pytest.mark.filterwarnings("ignore:os.fork")  # reading the video back starts ffmpeg
+def test_teleop_command_records_a_video_of_the_session_with_every_frame(tmp_path, capsys, monkeypatch):
+    import imageio.v2 as imageio
+
+    from reil.cli.main import main
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    video = tmp_path / "session.mp4"
+    assert main(["teleop", "cartpole", "--supervisor", "simulated", "--episodes", "1", "--speed", "4",
+                 "--fps", "30", "--window", "640x300", "--record-video", str(video), "--no-gamepad",
+                 "--run-dir", str(tmp_path / "run"), "--dataset", str(tmp_path / "ds"),
+                 "--set", "updates_per_step=1"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("video:"))
+    frames = int(line.split(", ")[1].split()[0])
+    reader = imageio.get_reader(video)
+    got = [f for f in reader]
+    reader.close()
+    assert frames >= 10 and len(got) == frames
+    assert got[0].shape == (300, 640, 3)

@@ -15,7 +15,7 @@ from reil.data.rundir import RunDir
 from reil.protocols.nav import NavRun, NavSettings, SequenceAgent, create_run, run_spec
 from reil.supervisors.human import NAV_CONTROLS, HumanSupervisor, KeyboardTeleop
 from reil.teleop.nav import NavSession
-from reil.teleop.window import NAV_SCENE, PacedEnv, TeleopWindow, nav_scene
+from reil.teleop.window import PacedEnv, TeleopWindow, nav_scene
 
 TINY = NavSettings(latent=8, tc_length=4, tc_filters=4, critic_hidden=8, batch_size=2, epochs_per_episode=64,
                    chunk_blocks=1, max_steps=6)
@@ -33,7 +33,7 @@ def _leaves(tree):
 def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_learner(tmp_path):
     rd = create_run(tmp_path / "run", run_spec(["oa"], "reil", 0, TINY, protocol="teleop", memory_capacity=4))
     human = HumanSupervisor([KeyboardTeleop(NAV_CONTROLS)])
-    window = TeleopWindow(human, nav_scene, NAV_SCENE)
+    window = TeleopWindow(human, nav_scene)
     pygame.event.clear()
     inner = gym.make("reil/NavObstacleAvoidance-v0")
     ds = DatasetWriter.open(tmp_path / "ds", inner, "nav-oa")
@@ -75,11 +75,11 @@ def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_
     assert np.abs(tr.agent_action).sum() > 0  # the sequence agent proposed, not a zero agent
     assert tr.f_demo[:len(r1.steps)].sum() >= 1
 
-    training = [x for x in between_runs if x[0] == "training..."]
+    training = [x for x in between_runs if x[0].startswith("training:")]
     assert len(training) == 2
     print(f"\nfps while training between episodes: {[round(x[2], 1) for x in training]} "
           f"over {[round(x[1], 2) for x in training]} s; while compiling at start: "
-          f"{[round(x[2], 1) for x in between_runs if x[0] == 'compiling...']}")
+          f"{[round(x[2], 1) for x in between_runs if x[0].startswith('compiling')]}")
     for _, seconds, fps in training:  # each: 64 epochs of compiled chunks (compiled before episode 1)
         assert seconds > 0.2 and fps >= 30.0
 
@@ -88,3 +88,30 @@ def test_nav_session_trains_between_episodes_keeps_drawing_and_resumes_the_same_
     for a, b in zip(final, _leaves(resumed.state)):
         np.testing.assert_array_equal(a, b)
     assert len(RunDir.open(tmp_path / "run").read_metrics()) == 2
+
+
+def test_nav_teleop_acts_after_compiling_only_the_acting_step_and_trains_after_the_first_episode(tmp_path):
+    """`reil teleop nav`'s start: the preparing screen compiles the acting step only, the
+    training step compiles in a thread during the first episode, and that episode still trains."""
+    rd = create_run(tmp_path / "run", run_spec(["oa"], "reil", 0, TINY, protocol="teleop", memory_capacity=4))
+    human = HumanSupervisor([KeyboardTeleop(NAV_CONTROLS)])
+    window = TeleopWindow(human, nav_scene)
+    pygame.event.clear()
+    env = PacedEnv(gym.make("reil/NavObstacleAvoidance-v0"), window, 2.0, FAST)
+    session = NavSession(env, human, run_dir=rd, train_mode="none", between=window.run_while)
+    session.compile_in_background = True
+    statuses = []
+    try:
+        stages = session.preparation()
+        assert [label for label, _ in stages] == ["compiling the acting step"]
+        window.prepare(stages)
+        before = _leaves(session.nav.state.actor)
+        r = session.run_one(lambda s: statuses.append(session.learner_status()))
+        assert any(not np.array_equal(a, b) for a, b in zip(before, _leaves(session.nav.state.actor)))
+        assert not session._compile_thread.is_alive()
+    finally:
+        session.close()
+        window.close()
+    assert len(r.steps) == TINY.max_steps
+    assert all(s.split(":")[0] in ("compiling", "waiting") for s in statuses)
+    assert session.learner_status().startswith("waiting: trains when this episode ends (1 episode in memory")

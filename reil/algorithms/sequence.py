@@ -228,7 +228,51 @@ class SequenceLearner:
     50. With more than one length the critic's target noise is drawn per frame (`target_noise`),
     so that it does not depend on the cut either."""
 
+    # --- the authors' navigation code where it reads the paper otherwise (diagnostics, issue 25;
+    # github.com/ruke1ire/mobile-robot-hl at d1dc3a7, `src/mobile_robot_hl/mobile_robot_hl/`
+    # written `mrh/` below). Off by default: the paper writes SPEC 2's loss and TD3's schedule.
+    bc_form: str = "squared"
+    """The behaviour-cloning error of the actor loss. "squared": `||pi(s) - a||^2`, as the paper
+    writes it (SPEC 2). "euclidean": `||pi(s) - a||`, unsquared, in the actions' own units (m/s,
+    rad/s), the authors' `compute_similarity` (`mrh/trainer/utils.py:51-55`, the actor loss of
+    `TD3_SLRL`, `mrh/trainer/algorithms.py:232-234`). Near the supervisor's action its gradient
+    keeps a unit length where the squared one vanishes. (The same lines weight agent frames by
+    0.03, the paper's beta 0.1; `--set beta=0.03` gives theirs.)"""
+    critic_action: str = "scaled"
+    """How the critics take their query action (`MimeticSNAIL.critic_action`). "scaled": to
+    [-1, 1] per dimension (ours); "raw": in m/s and rad/s, as the authors' critic concatenates
+    `pre_output_latent` to its SNAIL features unchanged (`mrh/model/model.py:186-196`, fed the
+    executed actions and the actor's by `mrh/trainer/algorithms.py:193, 244-248`). With the same
+    weights, scaling divides an action by `(high - low) / 2 = (0.1, 0.4)`, so it multiplies
+    `dQ/da` by 10 for `v` and 2.5 for `omega`: the Q term pulls on the actor that much harder."""
+    schedule: str = "td3"
+    """The between-episode updates (`train_epochs`). "td3": `epoch_updates` minibatches of
+    `batch_size` sequences drawn uniformly, in TD3 blocks (`policy_delay` critic updates, then one
+    actor update with `alpha Q`, then the targets). "authors": `TD3_SLRL.train_one_epoch`
+    (`mrh/trainer/algorithms.py:133-276`; 10 epochs a session, `data/run_setup/oa_slrl_online_mim/
+    train.yaml`): each epoch one pass over the stored sequences in random order, a sequence
+    visited `v` times before skipped with probability `1 - exp(-replay_decay v)` (lines 145-155,
+    `run_decay: -0.005`; the count grows on skipped visits too), each kept visit one minibatch
+    (the authors': one sequence, `DataLoader(batch_size=None, shuffle=True)`, `mrh/trainer/
+    trainer.py:52`; here `batch_size` of them) with one update of both critics, then one actor
+    update (BC and f_tf every visit, `alpha Q` on every `policy_delay`-th visit, lines 224-257)
+    and every target moved (lines 259-267). Over 100 episodes that is about 16,200 updates of
+    each network: 4.8x TD3's 3,380 actor updates at the CPU preset (batch 8; 15.5x the paper
+    preset's 1,040), though with one sequence a minibatch fewer sequences pass (16,200 against
+    27,040)."""
+    replay_decay: float = 0.005
+    """The "authors" schedule's recency decay: a sequence's `v`-th revisit is kept with probability
+    `exp(-replay_decay v)`."""
+
     def __post_init__(self):
+        for name, allowed in (("bc_form", ("squared", "euclidean")), ("critic_action", ("scaled", "raw")),
+                              ("schedule", ("td3", "authors"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.replay_decay < 0:
+            raise ValueError(f"replay_decay must be >= 0, got {self.replay_decay}")
+        if self.schedule == "authors" and self.length_buckets > 1:
+            raise ValueError("the authors' schedule computes over whole sequences: length_buckets must be 1")
         c, default = self.config, ReILConfig()
         changed = [f for f in AUTHORS_CODE if getattr(c, f) != getattr(default, f)]
         if changed:  # diagnostics of the CartPole MLP learner only, not written for sequences
@@ -239,7 +283,7 @@ class SequenceLearner:
             head=head, act_dim=self.act_dim, low=tuple(self.low), high=tuple(self.high),
             encoder="cnn" if len(self.obs_shape) == 3 else "mlp", latent=self.latent,
             prev_action=self.prev_action, tc_length=self.tc_length, tc_filters=self.tc_filters,
-            critic_hidden=self.critic_hidden,
+            critic_hidden=self.critic_hidden, critic_action=self.critic_action,
         )
 
     @property
@@ -312,21 +356,62 @@ class SequenceLearner:
         return loss, {"losses/critic": loss, "values/q": masked_mean(q[0], ft.ep_mask),
                       "values/target": masked_mean(y, ft.ep_mask)}
 
-    def actor_loss(self, actor_params, critic_params, batch: SeqBatch, use_q: bool):
-        """`-J(theta)` plus the f_tf BCE, averaged over the episode's frames."""
+    def bc_error(self, a, a_sup):
+        """Per frame: `||a - a_sup||^2` ("squared") or `||a - a_sup||` ("euclidean", `bc_form`)."""
+        sq = jnp.sum((a - a_sup) ** 2, axis=-1)
+        if self.bc_form == "squared":
+            return sq
+        # the norm's gradient at 0 is 0/0: NaN even on masked frames, so take the root where sq > 0 only
+        pos = sq > 0.0
+        return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+    def actor_terms(self, actor_params, critic_params, batch: SeqBatch, use_q: bool):
+        """`(q, bc, tf, mask, aux)`: the actor loss's three parts per frame (`alpha Q(s, pi(s))`,
+        the weighted BC error, the f_tf BCE) and the frames it averages over. `aux`: the norms of
+        the Q and BC parts' gradients with respect to the actor's actions (`grads/q_action`,
+        `grads/bc_action`, over the minibatch's frames), a cheap pair - one more pass back
+        through the critics' heads, where the action enters - that says which part pulls the
+        actor harder."""
         c = self.config
         inp = model_inputs(batch, self.prev_action)
         a, tf_logit = self.pi(actor_params, inp)
         _, mask = segment_masks(batch.demo_len, batch.ep_len, batch.f_demo.shape[1])
         if c.sample_from == "supervisor":
             mask = mask * batch.f_demo  # HG-DAgger learns from supervisor frames only
-        q_term = c.alpha * self.q(critic_params, inp, a)[0] if use_q else jnp.zeros_like(batch.f_demo)
+        mean_cotangent = mask / jnp.maximum(jnp.sum(mask), 1.0)  # d masked_mean(x, mask) / dx
         w = F.bc_weight(batch.f_demo, c.beta) if c.bc else jnp.zeros_like(batch.f_demo)
-        bc_err = jnp.sum((a - batch.action) ** 2, axis=-1)
-        tf_bce = optax.sigmoid_binary_cross_entropy(tf_logit, batch.f_s)
-        loss = masked_mean(-q_term + w * bc_err + tf_bce, mask)  # the f_tf BCE unweighted, as the paper adds it
-        return loss, {"losses/actor": loss, "losses/bc": masked_mean(w * bc_err, mask),
-                      "losses/tf": masked_mean(tf_bce, mask)}
+        bc, bc_vjp = jax.vjp(lambda a_: w * self.bc_error(a_, batch.action), a)
+        aux = {"grads/bc_action": jnp.linalg.norm(bc_vjp(mean_cotangent)[0])}
+        if use_q:
+            q, q_vjp = jax.vjp(lambda a_: c.alpha * self.q(critic_params, inp, a_)[0], a)
+            aux["grads/q_action"] = jnp.linalg.norm(q_vjp(mean_cotangent)[0])
+        else:
+            q, aux["grads/q_action"] = jnp.zeros_like(batch.f_demo), jnp.zeros(())
+        tf = optax.sigmoid_binary_cross_entropy(tf_logit, batch.f_s)
+        return q, bc, tf, mask, jax.lax.stop_gradient(aux)
+
+    def actor_loss(self, actor_params, critic_params, batch: SeqBatch, use_q: bool):
+        """`-J(theta)` plus the f_tf BCE, averaged over the episode's frames."""
+        q, bc, tf, mask, aux = self.actor_terms(actor_params, critic_params, batch, use_q)
+        loss = masked_mean(-q + bc + tf, mask)  # the f_tf BCE unweighted, as the paper adds it
+        return loss, {"losses/actor": loss, "losses/bc": masked_mean(bc, mask), "losses/tf": masked_mean(tf, mask),
+                      **aux}
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def actor_gradient_norms(self, state: LearnerState, batch: SeqBatch) -> dict:
+        """The global norms of the Q part's and the BC part's gradients with respect to the actor's
+        parameters on `batch` (`grads/q_params`, `grads/bc_params`): two more backward passes,
+        for occasional logging (experiments/nav_degradation.py), not every update."""
+        def part(i):
+            def f(p):
+                terms = self.actor_terms(p, state.critic, batch, bool(self.config.critic))
+                return masked_mean(terms[i], terms[3])
+            return f
+        gq = jax.grad(part(0))(state.actor) if self.config.critic else None
+        gbc = jax.grad(part(1))(state.actor)
+        def norm(tree):
+            return jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree.leaves(tree)))
+        return {"grads/q_params": norm(gq) if gq is not None else jnp.zeros(()), "grads/bc_params": norm(gbc)}
 
     # ---------------------------------------------------------------- updates
     def update_critic(self, state: LearnerState, batch: SeqBatch, key):
@@ -422,12 +507,79 @@ class SequenceLearner:
         return math.ceil(max(n_updates, 0) / self.updates_per_chunk)
 
     def train_epochs(self, state: LearnerState, memory: SequenceMemory, key, n_episodes: int):
-        """The between-episode schedule of SPEC 4: `epoch_updates(n_episodes)` updates, in chunks."""
+        """The between-episode schedule of SPEC 4: `epoch_updates(n_episodes)` updates, in chunks
+        (with `schedule="authors"`: `authors_plan`'s updates, one compiled call each)."""
+        if self.schedule == "authors":
+            return self._train_authors(state, memory, self.authors_plan(memory, key))
         metrics = None
         n = self.n_chunks(epoch_updates(n_episodes, self.config))
         for k in jax.random.split(key, n) if n else ():
             state, metrics = self.train_chunk(state, memory, k)
         return state, metrics
+
+    # ---------------------------------------------------------------- the authors' schedule
+    def authors_plan(self, memory: SequenceMemory, key) -> list[tuple[np.ndarray, jax.Array, bool]]:
+        """The updates of `schedule="authors"` after an episode: `[(slots (batch_size,), critic
+        noise key, use_q)]`. Each of the `epochs_per_episode` epochs visits every stored sequence
+        once in a random order and keeps a visit with probability `exp(-replay_decay v)`, `v` the
+        sequence's earlier visits. Every epoch after every episode visits every sequence once, so
+        `v = epochs_per_episode * age + epoch`, `age` the episodes stored after it: the visit
+        counts need no state of their own, and a resumed run draws what it would have drawn.
+        Kept visits fill minibatches of `batch_size` in order (an epoch's last one, if short,
+        repeats its own sequences); a minibatch takes `alpha Q` if the visit that completed it is
+        a `policy_delay`-th one, counting skipped visits, as the authors' `j` does."""
+        size, ptr = int(memory.size), int(memory.ptr)
+        cap = int(memory.data.ep_len.shape[0])
+        c = self.config
+        if size == 0 or c.epochs_per_episode <= 0:
+            return []
+        age = (ptr - 1 - np.arange(size)) % cap  # 0: the newest sequence
+        plan = []
+        for e, k in enumerate(jax.random.split(key, c.epochs_per_episode)):
+            kp, ku, kn = jax.random.split(k, 3)
+            order = np.asarray(jax.random.permutation(kp, size))
+            keep = np.asarray(jax.random.uniform(ku, (size,))) < np.exp(-self.replay_decay * (
+                c.epochs_per_episode * age[order] + e))
+            pending: list[int] = []
+            for j, (slot, kept) in enumerate(zip(order, keep)):
+                pending += [int(slot)] if kept else []
+                if len(pending) == c.batch_size or (pending and j == size - 1):
+                    plan.append((np.resize(np.asarray(pending, np.int32), c.batch_size), jax.random.fold_in(kn, j),
+                                 j % c.policy_delay == c.policy_delay - 1))
+                    pending = []
+        return plan
+
+    def _train_authors(self, state: LearnerState, memory: SequenceMemory, plan):
+        """`authors_plan`'s updates; the metrics of the last one (its Q-gradient norm from the last
+        update that had the Q term)."""
+        metrics, q_grad = None, None
+        for idx, kn, use_q in plan:
+            state, metrics = self._authors_update(state, memory, jnp.asarray(idx), kn, bool(use_q and self.config.critic))
+            if use_q:
+                q_grad = metrics["grads/q_action"]
+        if metrics is not None and q_grad is not None:
+            metrics = {**metrics, "grads/q_action": q_grad}
+        return state, metrics
+
+    @functools.partial(jax.jit, static_argnums=(0, 5))
+    def _authors_update(self, state: LearnerState, memory: SequenceMemory, idx, key, use_q: bool):
+        """One visit of the authors' epoch: both critics, then the actor (BC, f_tf, `alpha Q` if
+        `use_q`) and every target (`actor_step`'s Polyak)."""
+        batch = jax.tree.map(lambda a: a[idx], memory.data)
+        metrics = {}
+        if self.config.critic:
+            state, metrics = self.update_critic(state, batch, key)
+        state, am = self.update_actor(state, batch, use_q)
+        return state, {**metrics, **am}
+
+    def warm_up(self, state: LearnerState, memory: SequenceMemory, key) -> LearnerState:
+        """Compile what `train_epochs` runs; returns the trained state, for the caller to discard."""
+        if self.schedule == "authors":
+            idx = jnp.zeros((self.config.batch_size,), jnp.int32)
+            for use_q in sorted({False, bool(self.config.critic)}):
+                state, _ = self._authors_update(state, memory, idx, key, use_q)
+            return state
+        return self.train_chunk(state, memory, key)[0]
 
     def policy(self, state: LearnerState, capacity: int = 256) -> "SequencePolicy":
         return SequencePolicy(self.actor_net, state.actor, capacity)

@@ -96,9 +96,14 @@ def add_arguments(p) -> None:
     p.add_argument("--pool-algos", default=None,
                    help="offline: the algorithms whose online runs are pooled for training (default: --algos); "
                         "e.g. all three online runs pooled, with --algos reil,hg-dagger trained offline on them")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="online: every (algorithm, seed) run as a Ray task, one core each, on a local Ray of --jobs "
+                        "workers (default: one per core) or, with ADDRESS, on the Ray cluster there (docs/cluster.md; "
+                        "each run keeps its run directory under --out, so on a cluster --out must be a directory "
+                        "every machine can write, e.g. NFS); the runs are the same as in one process")
     p.add_argument("--jobs", type=int, default=1,
-                   help="online: run up to N (algorithm, seed) runs at once, each in a worker process pinned to "
-                        "its own core, as `reil bench cartpole --jobs`; the runs are the same as with 1")
+                   help="online: N > 1 runs up to N (algorithm, seed) runs at once on a local Ray of N workers, as "
+                        "`reil bench cartpole --jobs`; 1 (default): one after the other in this process")
     p.add_argument("--merge", nargs="+", metavar="DIR", default=None,
                    help="run nothing: combine the results.json of these directories into --out")
     p.add_argument("--no-figures", action="store_true")
@@ -154,9 +159,16 @@ def run(args) -> dict:
         raise UserError("--online-from and --pool-algos are about offline training; they need --mode offline")
     if args.jobs < 1:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
-    if args.jobs > 1 and args.mode != "online":
-        raise UserError("--jobs runs online runs side by side; for offline tables run the online half with "
-                        "--jobs, then --mode offline --online-from it (docs/nav.md)")
+    side_by_side = args.jobs > 1 or args.ray is not None
+    if side_by_side and args.mode != "online":
+        raise UserError("--jobs and --ray run online runs side by side; for offline tables run the online half "
+                        "with them, then --mode offline --online-from it (docs/nav.md)")
+    if args.ray not in (None, "local") and args.jobs > 1:
+        raise UserError("--jobs sizes a local Ray; a cluster (--ray ADDRESS) has the size it was started with")
+    if side_by_side:  # before anything is written
+        from reil.bench.parallel import import_ray
+
+        import_ray()
     pool_algos = _algos(args.pool_algos) if args.pool_algos else algos
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -182,9 +194,9 @@ def run(args) -> dict:
         meta["wall_s"] = earlier_s + time.perf_counter() - t0
         write_results(runs + list(unfinished), meta, out, figures=False)
 
-    if args.jobs > 1:
+    if side_by_side:
         _online_side_by_side(args, algos, seeds, tasks, settings, out, log, runs, checkpoint)
-    for seed in seeds if args.jobs == 1 else []:
+    for seed in seeds if not side_by_side else []:
         online = {}
         for algo in dict.fromkeys(algos + (pool_algos if args.mode == "offline" else [])):
             def progress(run, algo=algo, seed=seed):
@@ -238,15 +250,16 @@ def _log_episode(log, algo: str, seed: int, row: dict, restored: int) -> None:
 
 
 def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, runs: list, checkpoint) -> None:
-    """`--jobs N`: every (algorithm, seed) online run in a pinned worker, N at a time. Each run
+    """`--jobs N`, `--ray`: every (algorithm, seed) online run as a Ray task. Each run
     keeps its run directory as in one process, so `--resume` continues it either way. The table
     is rewritten after every episode of any run (the runs in progress marked incomplete); the
     finished runs are listed seed by seed in `--algos` order, as one process lists them."""
-    from reil.bench.parallel import run_pinned
+    from reil.bench.parallel import run_tasks
     from reil.errors import UserError
 
     order = {(a, s): i for i, (s, a) in enumerate((s, a) for s in seeds for a in algos)}
-    items = [(a, s, tuple(tasks), args.episodes, settings, str(_online_run_dir(args, out, a, s)))
+    # absolute: a Ray worker's working directory is not this one
+    items = [(a, s, tuple(tasks), args.episodes, settings, str(_online_run_dir(args, out, a, s).resolve()))
              for (a, s) in sorted(order, key=order.get)]
     unfinished: dict = {}
     finished: set = set()
@@ -265,7 +278,10 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
         write()
 
     failed = []
-    for (algo, seed, *_, run_dir), res in run_pinned(_online_worker, items, args.jobs, progress):
+    address = None if args.ray in (None, "local") else args.ray
+    workers = args.jobs if args.jobs > 1 else None
+    for (algo, seed, *_, run_dir), res in run_tasks(_online_worker, items, address=address, workers=workers,
+                                                    on_message=progress):
         unfinished.pop((algo, seed), None)
         finished.add((algo, seed))
         if isinstance(res, BaseException):
@@ -284,7 +300,7 @@ def _online_side_by_side(args, algos, seeds, tasks, settings, out: Path, log, ru
 
 
 def _online_worker(item, report) -> dict:
-    """One online run in a `run_pinned` worker. After each episode the rows the parent has not
+    """One online run in a Ray task (`run_tasks`). After each episode the rows the parent has not
     had yet go to it (the kept ones of a resumed run with the first): the messages stay the size
     of an episode instead of growing with the run."""
     from reil.protocols.nav import run_online

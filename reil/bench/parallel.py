@@ -1,95 +1,116 @@
-"""Run independent benchmark jobs in worker processes, each pinned to its own core.
+"""Benchmark tasks on Ray (`reil bench cartpole|nav --ray [ADDRESS]`, `--jobs N`).
 
-The learner's tiny kernels are single-threaded work: one process per core, pinned, is how
-they run fastest on a small CPU (`reil bench throughput`: unpinned, XLA's threads hand each
-kernel across the cores and an update takes about 20% longer). So a multi-algorithm table uses
-the machine's cores by running whole jobs side by side, never by splitting one job's seeds,
-which stay vectorised in one process and give the same numbers as a single-process run.
+`run_tasks(fn, items, ...)` runs `fn(item, report)` for every item as a Ray task, one CPU each:
+on a local Ray started here with `workers` worker slots (`ray.init(address="local",
+num_cpus=workers)`), or on the cluster at `address` (`ray start --head` on one machine, `ray
+start --address HOST:PORT` on the others). It yields `(item, result)` as each task finishes, or
+`(item, exception)` for a task that raised or whose worker died: one failure does not cost the
+other tasks. `report(*msg)` inside a task reaches `on_message(*msg)` here, in order (a Ray queue
+actor carries the messages; a task's messages are all delivered before its result), so the driver
+shows progress and writes the checkpoints a task sends, wherever the task ran: no shared file
+system is needed for the messages. Ctrl-C (or any error here) cancels the tasks still running.
 
-This module imports nothing heavy: a spawned worker loads it, pins itself, and only then
-imports JAX through the job's function (pinning before XLA starts its threads).
+Ray is imported only here, inside the call, so that `reil --help` stays quick; without it the
+error is one line naming the extra that installs it.
 """
 from __future__ import annotations
 
-import multiprocessing
 import os
-import queue
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+import warnings
 from typing import Any, Callable, Iterator
 
-_messages = None  # the worker's end of the progress queue
+from reil.errors import UserError
+
+INSTALL_HINT = "pip install 'reil[ray]'"
 
 
-def _init(slots, messages) -> None:
-    global _messages
-    _messages = messages
-    if slots is not None:
-        os.sched_setaffinity(0, {slots.get()})
-
-
-def _report(*msg) -> None:
-    _messages.put(msg)
-
-
-def _call(fn: Callable, item: Any):
-    return fn(item, _report)
-
-
-def run_pinned(fn: Callable, items: list, jobs: int, progress: Callable | None = None
-               ) -> Iterator[tuple[Any, Any]]:
-    """Yield `(item, fn(item, report))` as each job finishes, or `(item, exception)` for a job
-    that raised; at most `jobs` at once, in the order of `items` (put the longest first).
-
-    `fn` must be a module-level function (it is pickled into spawned workers); it may call
-    `report(*msg)`, and every message reaches `progress(*msg)` in this process. Workers are
-    pinned to distinct cores of this process's affinity set when there are enough of them.
-    Ctrl-C (or any error here) terminates the workers: their unfinished jobs are lost, the
-    finished ones have been yielded already.
-    """
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
-    ctx = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-    n = min(jobs, len(items))
-    if n == 0:
-        return
-    cores = sorted(os.sched_getaffinity(0))
-    slots = None
-    if n <= len(cores):
-        slots = ctx.Queue()
-        for c in cores[-n:]:  # the last cores first, as `reil bench throughput` pins
-            slots.put(c)
-    messages = ctx.Queue()
-    ex = ProcessPoolExecutor(n, mp_context=ctx, initializer=_init, initargs=(slots, messages))
+def import_ray():
     try:
-        futures = {ex.submit(_call, fn, item): i for i, item in enumerate(items)}
-        pending = set(futures)
+        import ray
+    except ImportError:
+        raise UserError(f"--ray and --jobs N need Ray, which is not installed: {INSTALL_HINT}") from None
+    return ray
+
+
+def local_workers() -> int:
+    """The default size of a local Ray: the cores this process may use."""
+    return len(os.sched_getaffinity(0))
+
+
+def run_tasks(fn: Callable, items: list, *, address: str | None = None, workers: int | None = None,
+              on_message: Callable | None = None) -> Iterator[tuple[Any, Any]]:
+    """Yield `(item, fn(item, report))` as each Ray task finishes (see the module docstring).
+
+    `fn` must be a module-level function of an importable module (Ray pickles it by reference);
+    `address`: a Ray cluster (`HOST:PORT`, `auto`, `ray://HOST:10001`) or None for a local Ray of
+    `workers` slots (default: `local_workers()`). A Ray already initialised in this process is
+    used as it is.
+    """
+    if not items:
+        return
+    ray = import_ray()
+    import logging
+
+    from ray.util.queue import Empty, Queue
+
+    started = not ray.is_initialized()
+    if started:
+        with warnings.catch_warnings():
+            # Ray starts its processes with fork + exec, which JAX's fork warning does not tell apart
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            if address is None:
+                # "local": a new Ray of this size even where RAY_ADDRESS names a running cluster
+                ray.init(address="local", num_cpus=workers or local_workers(), include_dashboard=False,
+                         logging_level=logging.WARNING)
+            else:
+                ray.init(address=address, logging_level=logging.WARNING)
+    messages = None
+    pending: list = []
+    try:
+        messages = Queue(actor_options={"num_cpus": 0})
+        # no retry: a task's own checkpoints make a rerun (`--resume`) cheap, and a retry would
+        # repeat a failure that is the task's own (a NaN loss) at full cost
+        task = ray.remote(num_cpus=1, max_retries=0)(_call)
+        refs = {task.remote(fn, item, messages): item for item in items}
+        pending = list(refs)
+
+        def drain() -> None:
+            while True:
+                try:
+                    msg = messages.get_nowait()
+                except Empty:
+                    return
+                if on_message is not None:
+                    on_message(*msg)
+
         while pending:
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            _drain(messages, progress)
-            for f in sorted(done, key=futures.get):
-                e = f.exception()
-                yield items[futures[f]], (e if e is not None else f.result())
-        _drain(messages, progress)
+            ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+            if ready and pending:  # others may be ready too: take them in this round
+                more, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
+                ready += more
+            drain()  # a finished task's messages (its last checkpoint) before its result
+            for ref in ready:
+                try:
+                    result = ray.get(ref)
+                except Exception as e:  # noqa: BLE001 - a task's failure is yielded, the others go on
+                    result = getattr(e, "cause", None) or e  # RayTaskError wraps the task's own exception
+                yield refs[ref], result
     except BaseException:
-        workers = list(getattr(ex, "_processes", {}).values())  # no public way to stop running jobs
-        for p in workers:
-            p.terminate()
-        for p in workers:
-            p.join()
-        ex.shutdown(wait=True, cancel_futures=True)  # returns at once: its workers are gone
+        for ref in pending:
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - already finished or gone
+                pass
         raise
     finally:
-        for q in (messages, slots):
-            if q is not None:
-                q.close()
-    ex.shutdown(wait=True)
+        if messages is not None:
+            try:
+                messages.shutdown()
+            except Exception:  # noqa: BLE001 - the cluster may be gone already
+                pass
+        if started:
+            ray.shutdown()
 
 
-def _drain(messages, progress) -> None:
-    while True:
-        try:
-            msg = messages.get_nowait()
-        except queue.Empty:
-            return
-        if progress is not None:
-            progress(*msg)
+def _call(fn: Callable, item: Any, messages):
+    return fn(item, lambda *msg: messages.put(msg))

@@ -11,6 +11,12 @@ Navigation (datasets of `reil record nav-oa|nav-th` / `reil teleop nav`):
 `reil.protocols.nav.train_offline_dataset` packs the episodes into the sequence memory, trains a
 fresh learner `--epochs` passes and writes the protocol's run directory, which `reil eval`
 evaluates and `reil teleop nav --run-dir` / `reil record nav-TASK --run-dir` continue.
+
+Any other Minari dataset with `Box` spaces trains too (`adopt_plain`): without reil's
+intervention infos every step reads as the supervisor's (`f_demo` = 1), so the learner trains as
+behaviour cloning on all steps (said on stderr, one line). Its task is the one named
+(`reil train TASK --offline DATASET`), else the one whose environment made it (its `env_spec`);
+spaces that do not fit the task are refused in one line.
 """
 from __future__ import annotations
 
@@ -112,7 +118,7 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     rd = RunDir.create(path, {"task": task.name, "algo": algo, "seed": int(seed), "budget": len(tr),
                               "config": config.to_dict(), "reil_version": reil.__version__,
                               "offline": {"dataset": str(dataset), "episodes": tr.episodes, "rows": len(tr),
-                                          "updates": n_updates}})
+                                          "updates": n_updates, "intervention_infos": bool(tr.intervention)}})
     online = OnlineLearner(learner, seed)
     buffer = memory_from_transitions(tr, config.buffer_capacity)
     state = online.state
@@ -148,6 +154,42 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     return summary
 
 
+def adopt_plain(tr, dataset, task_name: str | None):
+    """A plain Minari dataset (no intervention infos) as data of a task: `task_name`, else the task
+    whose environment id is the dataset's `env_spec` id. Its observation and action shapes must be
+    the task environment's (and navigation frames uint8). Returns `tr` with `meta["reil"]["task"]`."""
+    import sys
+
+    from reil.data.dataset import DatasetError
+    from reil.tasks import TASKS, get_task
+
+    env_id = tr.meta["reil"].get("env_id")
+    if task_name is not None:
+        task = get_task(task_name)
+    else:
+        task = next((t for t in TASKS.values() if env_id is not None and t.env_id == env_id), None)
+        if task is None:
+            raise DatasetError(f"dataset {dataset!r} has no reil intervention infos and was made on "
+                               f"{env_id or 'an unnamed environment'}, which no task runs; name the task: "
+                               f"reil train TASK --offline {dataset}")
+    env = task.make_env()
+    try:
+        obs_space, act_space = env.observation_space, env.action_space
+    finally:
+        env.close()
+    want = (tuple(obs_space.shape or ()), tuple(act_space.shape or ()))
+    have = (tuple(tr.obs.shape[1:]), tuple(tr.action.shape[1:]))
+    nav = task.family == "nav"
+    if want != have or (nav and tr.obs.dtype != np.uint8):
+        raise DatasetError(f"dataset {dataset!r} does not fit task {task.name}: observations {have[0]} "
+                           f"{tr.obs.dtype}, actions {have[1]}; {task.env_id} has observations {want[0]} "
+                           f"{obs_space.dtype}, actions {want[1]}")
+    print(f"reil train: dataset {dataset} has no reil intervention infos: every step counts as the supervisor's "
+          f"(f_demo = 1), so {task.name} trains as behaviour cloning on all {len(tr)} steps", file=sys.stderr)
+    tr.meta["reil"]["task"] = task.name
+    return tr
+
+
 def run_offline(args) -> int:
     """The `reil train --offline DATASET` handler."""
     from reil.data.dataset import DatasetError, load_transitions
@@ -157,7 +199,12 @@ def run_offline(args) -> int:
         raise UserError("--offline trains from a dataset; it cannot be combined with --resume")
     with user_errors():
         try:
-            tr = load_transitions(args.offline)
+            tr = load_transitions(args.offline, plain=True)
+            named = getattr(args, "task", None)
+            if not tr.intervention:
+                tr = adopt_plain(tr, args.offline, named)
+            elif named is not None and named != tr.meta["reil"].get("task"):
+                raise UserError(f"dataset {args.offline} holds task {tr.meta['reil'].get('task')!r}, not {named!r}")
             if TASKS.get(tr.meta["reil"].get("task")) is not None and TASKS[tr.meta["reil"]["task"]].family == "nav":
                 return _run_offline_nav(args, tr)
             from reil.protocols.nav_settings import given_nav_options

@@ -3,7 +3,9 @@ learning online as in `reil train`; every episode is appended to a Minari datase
 
 `reil record nav-oa|nav-th` records the navigation expert's (`NavSupervisor`)
 interventions on the sequence learner's agent, trained between episodes as in
-`reil.protocols.nav` (`reil.teleop.nav`); `--no-learn`: on a zero agent."""
+`reil.protocols.nav` (`reil.teleop.nav`); `--no-learn`: on a zero agent. The dataset's provenance
+(docs/datasets.md) names the author, the simulated supervisor (CartPole's expert by its
+checkpoint's SHA-256), the algorithm and the seed."""
 from __future__ import annotations
 
 import argparse
@@ -29,6 +31,8 @@ def add_parser(sub) -> None:
                    help="override a config field (navigation: any NavSettings or ReILConfig field)")
     p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
     p.add_argument("--no-learn", action="store_true", help="record without a learner (the agent proposes zero)")
+    p.add_argument("--author", default=None, help="who records (the dataset's provenance; default $REIL_AUTHOR, "
+                                                  "else git's user.name, else the login name)")
     add_nav_learner_args(p)
     p.set_defaults(handler=run)
 
@@ -66,7 +70,7 @@ def run(args) -> int:
                 print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
                 mode = "step"
         try:
-            ds = DatasetWriter.open(args.dataset, env, task_name)
+            ds = DatasetWriter.open(args.dataset, env, task_name, author=args.author)  # the session names the rest
         except BaseException:
             if rd is not None:
                 rd.discard_new()  # a bad dataset leaves no learner run directory behind

@@ -5,10 +5,15 @@ over, steer with the arrows (left stick), Enter (A) for task end, P pause, Esc q
 episode is appended to a Minari dataset when it ends; the learner's run directory is
 checkpointed after each episode, and running the same command again resumes both.
 
+Before the first episode the window shows "preparing the learner" while the learner is set
+up and compiled, so that it trains from the first episode on; the HUD then says what it does.
+`--record-video PATH` saves what the window shows (MP4 or GIF), S saves a screenshot, and
+`--supervisor simulated` lets the task's simulated supervisor drive instead of you.
+
 Navigation learns with the sequence learner between episodes (`reil.teleop.nav`): the window
-shows "training..." and keeps drawing while it trains; the sizes below default to small CPU
-ones (`--preset cpu`, `reil.protocols.nav.PRESETS`; `--set` takes any other navigation setting)
-and are fixed by the run directory once created.
+keeps drawing while it trains; the sizes below default to small CPU ones (`--preset cpu`,
+`reil.protocols.nav.PRESETS`; `--set` takes any other navigation setting) and are fixed by the
+run directory once created.
 """
 from __future__ import annotations
 
@@ -17,6 +22,8 @@ import argparse
 from reil.errors import UserError, config_overrides, user_errors
 
 CARTPOLE_HZ, NAV_HZ = 50.0, 2.0
+VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".webm", ".gif")
+MIN_WINDOW = (480, 240)
 
 
 def add_parser(sub) -> None:
@@ -39,7 +46,15 @@ def add_parser(sub) -> None:
                    help="learner updates in a background thread, or U/S updates inside every step")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
     p.add_argument("--episodes", type=int, default=None, help="stop after this many episodes (default: until Esc)")
+    p.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
     p.add_argument("--no-gamepad", action="store_true", help="ignore connected gamepads")
+    p.add_argument("--supervisor", choices=["person", "simulated"], default="person",
+                   help="who supervises: you (keyboard, gamepad), or the task's simulated supervisor "
+                        "(a demonstration or a video; the keyboard then only pauses and quits)")
+    p.add_argument("--record-video", metavar="PATH", default=None,
+                   help="save what the window shows: .mp4 (.mkv, .mov, .webm) through ffmpeg, or .gif (short clips)")
+    p.add_argument("--fps", type=float, default=60.0, help="the window's frame rate (and the video's)")
+    p.add_argument("--window", default="900x400", metavar="WxH", help="window size in pixels (scene and HUD)")
     add_nav_learner_args(p)
     p.set_defaults(handler=run)
 
@@ -81,6 +96,17 @@ def run(args) -> int:
         raise UserError(f"--speed must be > 0, got {args.speed}")
     if args.episodes is not None and args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if not 1.0 <= args.fps <= 240.0:
+        raise UserError(f"--fps must be in [1, 240], got {args.fps}")
+    size = parse_window_size(args.window)
+    if args.record_video is not None:
+        video = Path(args.record_video)
+        if video.suffix.lower() not in VIDEO_SUFFIXES:
+            raise UserError(f"--record-video {video}: the name must end in one of {', '.join(VIDEO_SUFFIXES)}")
+        if not video.parent.is_dir():
+            raise UserError(f"--record-video {video}: the folder {video.parent} does not exist")
     with user_errors():
         nav = args.env == "nav"
         if not nav:  # the learner's configuration, checked before the dataset or a run directory is touched
@@ -102,10 +128,12 @@ def run(args) -> int:
             devices.append(pad)
             print(f"gamepad: {pad.joystick.get_name()}")
         human = HumanSupervisor(devices)
+        if args.supervisor == "simulated":
+            human = W.WatchedSupervisor(simulated_supervisor(nav), devices[0])
         if nav:
-            task_name, env_id, scene, size, hz = f"nav-{args.task}", NAV_ENVS[args.task], W.nav_scene, W.NAV_SCENE, NAV_HZ
+            task_name, env_id, scene, hz = f"nav-{args.task}", NAV_ENVS[args.task], W.nav_scene, NAV_HZ
         else:
-            task_name, env_id, scene, size, hz = "cartpole", "reil/ContinuousCartPole-v0", W.cartpole_scene, W.CARTPOLE_SCENE, CARTPOLE_HZ
+            task_name, env_id, scene, hz = "cartpole", "reil/ContinuousCartPole-v0", W.cartpole_scene, CARTPOLE_HZ
         inner = gym.make(env_id)
         ds = DatasetWriter.open(args.dataset or f"reil/{args.env}{'-' + args.task if nav else ''}-teleop-v0", inner, task_name)
         print(f"dataset: {ds.loc.dataset_id} ({ds.loc.data_path}), {ds.total_episodes} episodes before")
@@ -117,38 +145,83 @@ def run(args) -> int:
                                    args.run_dir or f"runs/teleop-cartpole-{args.algo}-s{args.seed}", overrides)
             print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
             mode = args.train
-        window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}")
+        window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}", max_fps=args.fps,
+                                record_video=args.record_video)
+        window.frame()  # the window shows at once; the learner is set up behind `prepare`'s screen
         env = W.PacedEnv(inner, window, hz, args.speed, start_delay_s=1.0)
-        if nav:
-            session = NavSession(env, human, run_dir=rd, dataset=ds, train_mode="none", seed=args.seed,
-                                 between=window.run_while)
-        else:
-            session = Session(env, human, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed)
+        box: dict = {}
+
+        def make_session():
+            if nav:
+                s = NavSession(env, human, run_dir=rd, dataset=ds, train_mode="none", seed=args.seed,
+                               max_steps=args.max_steps, between=window.run_while)
+                s.compile_in_background = True
+            else:
+                s = Session(env, human, run_dir=rd, dataset=ds, train_mode=mode, seed=args.seed,
+                            max_steps=args.max_steps)
+            box["session"] = s
+            return s.preparation()
+
         try:
-            run_window_session(session, window, args.episodes)
+            window.prepare([("setting up the learner (its parameters and memory)", make_session)])
+            run_window_session(box["session"], window, args.episodes, prepare=False)
         finally:
-            session.close()
+            if "session" in box:
+                box["session"].close()
             window.close()
+        if args.record_video is not None:
+            r = window.recorder
+            print(f"video: {r.path}, {r.frames} frames at {r.fps:g} frames per second")
+        for shot in window.screenshots:
+            print(f"screenshot: {shot}")
     print(f"dataset {ds.loc.dataset_id}: {ds.total_episodes} episodes, {ds.meta['total_steps']} steps")
     return 0
 
 
-def run_window_session(session, window, episodes: int | None = None) -> None:
-    """Episodes until Esc / window closed or `episodes` reached, with the HUD kept current."""
+def parse_window_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--window must look like 900x400, got {text!r}") from None
+    if w < MIN_WINDOW[0] or h < MIN_WINDOW[1]:
+        raise UserError(f"--window must be at least {MIN_WINDOW[0]}x{MIN_WINDOW[1]}, got {text}")
+    return w, h
+
+
+def simulated_supervisor(nav: bool):
+    """The task's simulated supervisor (the one `reil record` uses)."""
+    if nav:
+        from reil.protocols.nav import make_supervisor
+
+        return make_supervisor()
+    from reil.tasks import get_task
+
+    return get_task("cartpole").make_supervisor()
+
+
+def run_window_session(session, window, episodes: int | None = None, on_step=None, prepare: bool = True) -> None:
+    """Episodes until Esc / window closed or `episodes` reached, with the HUD kept current (the
+    learner's line is read at every frame). `prepare`: first compile the learner
+    (`Session.preparation`) behind the window's "preparing the learner" screen."""
     window.hud["rates"] = session.rates
+    window.learner_status = session.learner_status
+    if prepare:
+        window.prepare(session.preparation())
     done = 0
     while (episodes is None or done < episodes) and not window.quit:
         window.hud.update(episode=session.counters["episodes"], supervised=0, steps=0,
-                          supervised_total=session.counters["supervised_steps"], learner=session.learner_status())
+                          supervised_total=session.counters["supervised_steps"])
+        if hasattr(window.human, "between_episodes"):
+            window.human.between_episodes()
 
-        def on_step(s, h=window.hud):
+        def _on_step(s, h=window.hud):
             h["steps"] += 1
             h["supervised"] += s.f_demo
             h["supervised_total"] += s.f_demo
-            if h["steps"] % 25 == 0:
-                h["learner"] = session.learner_status()
+            if on_step is not None:
+                on_step(s)
 
-        r = session.run_one(on_step)
+        r = session.run_one(_on_step)
         done += 1
         if r.quit:
             break

@@ -65,7 +65,7 @@ class ContinuousCartPoleEnv(gym.Env):
     is Gymnasium's TimeLimit (registered `max_episode_steps`), so it shows as `truncated`.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / DT)}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(1 / DT)}
 
     def __init__(self, render_mode: str | None = None):
         high = np.array([X_FAIL * 2, np.finfo(np.float32).max, THETA_FAIL * 2, np.finfo(np.float32).max], np.float32)
@@ -75,6 +75,7 @@ class ContinuousCartPoleEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.state: np.ndarray | None = None
+        self._human = None  # the pygame window of render_mode="human", opened on first draw
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Uniform reset in [-0.05, 0.05]^4; `options={"low": ..., "high": ...}` (scalars or
@@ -86,6 +87,8 @@ class ContinuousCartPoleEnv(gym.Env):
             if np.any(low > high):
                 raise ValueError(f"reset options need low <= high, got low={low}, high={high}")
         self.state = self.np_random.uniform(low, high, size=(4,)).astype(np.float32)
+        if self.render_mode == "human":
+            self.render()
         return self.state.copy(), {}
 
     def step(self, action):
@@ -96,29 +99,76 @@ class ContinuousCartPoleEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action!r}")
         self.state = cartpole_step(self.state, a).astype(np.float32)
         terminated = bool(cartpole_failed(self.state))
+        if self.render_mode == "human":
+            self.render()
         return self.state.copy(), R_TASK, terminated, False, {}
 
     def render(self):
-        if self.render_mode != "rgb_array":
+        """`rgb_array`: the scene as an RGB image (400x240); `human`: the same image in a pygame
+        window at 50 frames per second (returns None)."""
+        if self.render_mode is None:
             return None
-        return draw_cartpole(self.state if self.state is not None else np.zeros(4, np.float32))
+        img = draw_cartpole(self.state if self.state is not None else np.zeros(4, np.float32))
+        if self.render_mode == "rgb_array":
+            return img
+        if self._human is None:
+            from reil.envs.human_render import HumanWindow
+
+            self._human = HumanWindow("reil ContinuousCartPole", self.metadata["render_fps"])
+        self._human.show(img)
+        return None
+
+    def close(self):
+        if self._human is not None:
+            self._human.close()
+            self._human = None
+
+
+CART_SIZE_M = (0.58, 0.29)  # drawn cart (width, height); only the pole's length is physical
+POLE_WIDTH_M = 0.1
 
 
 def draw_cartpole(state, width: int = 400, height: int = 240) -> np.ndarray:
-    """The cart-pole at `state` as an RGB image, drawn with NumPy (rgb_array rendering, and the
-    teleop window's scene, without a display)."""
-    img = np.full((height, width, 3), 255, np.uint8)
+    """The cart-pole at `state` as an RGB image (H, W, 3) uint8 (rgb_array and human rendering):
+    `draw_cartpole_surface` as an array."""
+    import pygame
+
+    return np.ascontiguousarray(pygame.surfarray.array3d(draw_cartpole_surface(state, width, height)).swapaxes(0, 1))
+
+
+def draw_cartpole_surface(state, width: int = 400, height: int = 240):
+    """The cart-pole at `state` on an off-screen pygame surface (no display needed; the teleop
+    window blits it as it is). The track spans +-1.2 x the failure bound, and the cart and the
+    pole are polygons (filled, then an anti-aliased outline), so a pole at any angle is one
+    solid shape."""
+    import pygame
+    from pygame import gfxdraw
+
+    surf = pygame.Surface((width, height))
+    surf.fill((255, 255, 255))
     scale = width / (2 * X_FAIL * 1.2)
-    ground = int(height * 0.7)
-    img[ground:ground + 2, :] = 80
-    cx = int(width / 2 + float(state[0]) * scale)
-    cw, ch = 40, 20
-    img[max(ground - ch, 0):ground, max(cx - cw // 2, 0):max(min(cx + cw // 2, width), 0)] = (40, 40, 40)
+    ground = round(height * 0.7)
+    pygame.draw.line(surf, (80, 80, 80), (0, ground), (width, ground), max(1, round(height / 120)))
+    for sign in (-1, 1):  # the failure bounds of the cart's position
+        bx = round(width / 2 + sign * X_FAIL * scale)
+        pygame.draw.line(surf, (200, 80, 80), (bx, ground - round(0.15 * scale)), (bx, ground), 2)
+    cx = width / 2 + float(state[0]) * scale
+    cw, ch = CART_SIZE_M[0] * scale, CART_SIZE_M[1] * scale
+    cart = [(cx - cw / 2, ground - ch), (cx + cw / 2, ground - ch), (cx + cw / 2, ground), (cx - cw / 2, ground)]
+    _aa_polygon(surf, gfxdraw, cart, (40, 40, 40))
     theta = float(state[2])
-    pole_len = 2 * HALF_LENGTH * scale
-    for s in np.linspace(0.0, 1.0, int(pole_len)):
-        px = int(cx + s * pole_len * np.sin(theta))
-        py = int(ground - ch - s * pole_len * np.cos(theta))
-        if 0 <= py < height:
-            img[py, max(px - 3, 0):min(px + 3, width)] = (200, 120, 60)
-    return img
+    pivot = np.array([cx, ground - ch])
+    along = np.array([np.sin(theta), -np.cos(theta)]) * (2 * HALF_LENGTH * scale)
+    across = np.array([np.cos(theta), np.sin(theta)]) * (POLE_WIDTH_M * scale / 2)
+    pole = [pivot - across, pivot + along - across, pivot + along + across, pivot + across]
+    _aa_polygon(surf, gfxdraw, pole, (200, 120, 60))
+    r = max(2, round(POLE_WIDTH_M * scale / 2))
+    gfxdraw.filled_circle(surf, round(pivot[0]), round(pivot[1]), r, (120, 120, 160))
+    gfxdraw.aacircle(surf, round(pivot[0]), round(pivot[1]), r, (120, 120, 160))
+    return surf
+
+
+def _aa_polygon(surf, gfxdraw, points, color) -> None:
+    pts = [(round(float(x)), round(float(y))) for x, y in points]
+    gfxdraw.filled_polygon(surf, pts, color)
+    gfxdraw.aapolygon(surf, pts, color)

@@ -1,7 +1,8 @@
 """Evaluate a CartPole run directory's checkpointed learner (`reil eval RUN_DIR --episodes N`;
 run directories of `reil train`, `reil teleop cartpole`, `reil record cartpole`,
 `reil train --offline`): the agent runs without a supervisor; reported: episode lengths and
-failures. Navigation run directories are evaluated by `reil.protocols.nav.evaluate_run`."""
+failures. Navigation run directories are evaluated by `reil.protocols.nav.evaluate_run`.
+`log_eval` adds the results to the run's TensorBoard as `eval/*` curves."""
 from __future__ import annotations
 
 import gymnasium as gym
@@ -50,6 +51,31 @@ def evaluate(rd: RunDir, episodes: int = 10, seed: int = 0) -> dict:
     return {"run_dir": str(rd.path), "task": task, "algo": rd.run["algo"], "episodes": episodes,
             "trained_env_steps": counters["env_steps"], "episode_lengths": lengths,
             "mean_length": float(np.mean(lengths)), "failures": failures}
+
+
+EVAL_PREFIX = "eval/"
+NOT_CURVES = ("episodes", "trained_env_steps", "trained_episodes", "seed")  # the evaluation's settings, not results
+
+
+def log_eval(rd: RunDir, result: dict) -> dict:
+    """`reil eval`'s numbers as TensorBoard curves of the run, SB3's `eval/*` (`eval/mean_length`,
+    `eval/failures`; navigation: the four metrics' means, `eval/successes`), at the step of
+    the checkpoint evaluated (`trained_env_steps`), so evaluations between training sessions
+    draw a curve beside `charts/*`. An evaluation repeated at the same step replaces the earlier
+    one's points (`reil.data.events.drop_points`). Returns the scalars written."""
+    from reil.data.events import ScalarWriter, drop_points
+
+    step = int(result["trained_env_steps"])
+    scalars = {f"{EVAL_PREFIX}{k}": float(v) for k, v in result.items()
+               if k not in NOT_CURVES and isinstance(v, (int, float)) and not isinstance(v, bool) and v == v}
+    logdir = rd.path / "tb"
+    drop_points(logdir, EVAL_PREFIX, step)
+    tb = ScalarWriter(logdir)  # a file of its own: a training process may be appending to the run's
+    try:
+        tb.add_scalars(scalars, step)
+    finally:
+        tb.close()
+    return scalars
 
 
 def _require_checkpoint(rd: RunDir) -> None:

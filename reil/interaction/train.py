@@ -199,13 +199,33 @@ def episode_row(counters: dict, f_demo, *, index: int, terminated: bool, cut: bo
             "terminated": bool(terminated), "cut_by_budget": bool(cut), **(extra or {}), **metrics}
 
 
+CONFIG_TEXT_TAG = "hyperparameters"  # CleanRL's tag for the run's configuration table
+
+
 def log_episode(rd: RunDir, row: dict, metrics: dict, counters: dict) -> None:
-    """The row into metrics.jsonl and the episode's TensorBoard scalars (`charts/*` and the losses)."""
+    """The row into metrics.jsonl and the episode's TensorBoard scalars (`charts/*` and the losses).
+
+    `charts/SPS`: environment steps per second of wall time over the run so far, learning
+    included (CleanRL's `global_step / elapsed`; a resumed run counts the time of every process
+    that worked on it). The run's configuration goes in as a text table (CleanRL's
+    "hyperparameters") with the first episode logged, at step 0: once per run directory (the
+    directory is asked, so a resume does not write it twice, and a resume that drops everything,
+    before any checkpoint, writes it again)."""
     length, sup = row["length"], row["supervised_steps"]
     rd.append_metrics(row)
+    tb = rd.tensorboard()
+    if not tb.has_text(CONFIG_TEXT_TAG):
+        from reil.data.events import markdown_table
+
+        run = rd.run
+        tb.add_text(CONFIG_TEXT_TAG, markdown_table({k: v for k, v in run.items() if k != "config"}
+                                                    | {"config": run["config"]}), 0)
+    wall = float(row.get("wall_time_s") or 0.0)
+    sps = {"charts/SPS": counters["env_steps"] / wall} if wall > 0 else {}
     rd.log_scalars({"charts/episode_length": length, "charts/supervised_steps": sup,
                     "charts/intervention_rate": sup / max(length, 1),
-                    "charts/supervised_steps_total": counters["supervised_steps"], **metrics}, counters["env_steps"])
+                    "charts/supervised_steps_total": counters["supervised_steps"], **sps, **metrics},
+                   counters["env_steps"])
 
 
 def train(rd: RunDir, *, progress: bool = True, stop_after_episodes: int | None = None,

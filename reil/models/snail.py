@@ -222,6 +222,10 @@ class MimeticSNAIL(nn.Module):
     value_size: int = 16
     critic_hidden: int = 100
     slope_init: float = 0.1
+    critic_action: str = "scaled"
+    """How the critic's query action enters its head: "scaled" to [-1, 1] per dimension (ours),
+    or "raw", in the action's own units (m/s, rad/s), as the authors' critic takes it
+    (`SequenceLearner.critic_action` says what that changes)."""
 
     @property
     def in_features(self) -> int:
@@ -230,6 +234,8 @@ class MimeticSNAIL(nn.Module):
     def setup(self):
         if self.head not in ("actor", "critic"):
             raise ValueError(f"head must be 'actor' or 'critic', got {self.head!r}")
+        if self.critic_action not in ("scaled", "raw"):
+            raise ValueError(f"critic_action must be 'scaled' or 'raw', got {self.critic_action!r}")
         self.enc = {"cnn": CNNEncoder, "mlp": MLPEncoder}[self.encoder](self.latent)
         c0 = self.in_features
         self.tc1 = TCBlock(c0, self.tc_length, self.tc_filters)
@@ -260,7 +266,8 @@ class MimeticSNAIL(nn.Module):
             low, high = jnp.asarray(self.low, jnp.float32), jnp.asarray(self.high, jnp.float32)
             a = low + (jnp.tanh(z[..., : self.act_dim]) + 1.0) * 0.5 * (high - low)
             return a, z[..., self.act_dim]
-        z = jnp.concatenate([h, self._scale(inp.action)], axis=-1)
+        a = self._scale(inp.action) if self.critic_action == "scaled" else inp.action.astype(jnp.float32)
+        z = jnp.concatenate([h, a], axis=-1)
         if self.hidden is not None:
             z = nn.relu(self.hidden(z))
         return self.out(z)[..., 0]

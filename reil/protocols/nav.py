@@ -86,7 +86,9 @@ def make_learner(algo: str, settings: NavSettings) -> SequenceLearner:
     return SequenceLearner(config, obs_shape=OBS_SHAPE, act_dim=2, latent=settings.latent,
                            tc_length=settings.tc_length, tc_filters=settings.tc_filters,
                            critic_hidden=settings.critic_hidden, prev_action=settings.prev_action,
-                           chunk_blocks=settings.chunk_blocks, length_buckets=settings.length_buckets)
+                           chunk_blocks=settings.chunk_blocks, length_buckets=settings.length_buckets,
+                           bc_form=settings.bc_form, critic_action=settings.critic_action,
+                           schedule=settings.schedule, replay_decay=settings.replay_decay)
 
 
 @functools.lru_cache(maxsize=None)
@@ -195,8 +197,13 @@ def nav_metrics(ep: Episode) -> dict:
 
 def episode_takeovers(ep: Episode) -> list[dict]:
     """Where and why the supervisor took over (`reil.supervisors.nav.takeovers`): the rows keep
-    it so that a table's supervised steps can be traced to the `D_good` bound behind them."""
-    return takeovers([st.info for st in ep.steps], [st.f_demo for st in ep.steps])
+    it so that a table's supervised steps can be traced to the `D_good` bound behind them. A real
+    robot (`reil.robots.ros2`) has no simulator state to judge by: there `why` is None."""
+    infos, f = [st.info for st in ep.steps], [st.f_demo for st in ep.steps]
+    if all("room" in i for i in infos):
+        return takeovers(infos, f)
+    return [{"start": j, "steps": next((k for k in range(j, len(f)) if not f[k]), len(f)) - j, "why": None}
+            for j in range(len(f)) if f[j] and (j == 0 or not f[j - 1])]
 
 
 def outcome(ep: Episode) -> dict:
@@ -295,6 +302,15 @@ def create_run(path, spec: dict) -> RunDir:
     return RunDir.create(Path(path), {**spec, "reil_version": reil.__version__})
 
 
+def _with_defaults(settings: dict) -> dict:
+    """A run's settings with the fields added since it was made at their defaults (which keep
+    what it did), so that an older run directory still continues."""
+    try:
+        return json.loads(json.dumps(NavSettings.from_dict(settings).to_dict()))
+    except (TypeError, ValueError):
+        return settings
+
+
 def online_run_dir(path, spec: dict) -> RunDir:
     """The run directory of one online run: a new one, or `path` itself if it holds this same run
     (algorithm, tasks, seed, episode count, settings, config). Anything else is refused: continuing
@@ -307,7 +323,7 @@ def online_run_dir(path, spec: dict) -> RunDir:
     have.pop("reil_version", None)
     for run in (want, have):  # speed knobs change how fast a run goes, not which run it is
         if isinstance(run.get("nav"), dict) and isinstance(run["nav"].get("settings"), dict):
-            run["nav"]["settings"] = NavSettings.protocol(run["nav"]["settings"])
+            run["nav"]["settings"] = NavSettings.protocol(_with_defaults(run["nav"]["settings"]))
     diff = [k for k in want if have.get(k) != want[k]]
     if diff:
         raise ValueError(f"{path} holds another run (it differs in {', '.join(diff)}); choose another directory")
@@ -422,8 +438,7 @@ class NavRun:
         memory = sequence_memory_add(self.memory, pack_sequence(pad_demo(None, n), dummy, self.settings.seq_len))
         epochs_key(self.seed, 0)
         if self.learner.config.epochs_per_episode > 0:
-            state, _ = self.learner.train_chunk(self.state, memory, epochs_key(self.seed, 0))
-            all_finite(state.actor)
+            all_finite(self.learner.warm_up(self.state, memory, epochs_key(self.seed, 0)).actor)
         import tensorboardX.proto.event_pb2  # noqa: F401  (end_episode's scalar writer; a slow first import)
 
     # ----------------------------------------------------------------- between episodes
@@ -494,13 +509,15 @@ def _finite(x: float) -> float | None:
 
 # ---------------------------------------------------------------------- online
 def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, settings: NavSettings | None = None,
-               *, progress: Callable[[NavRun], None] | None = None, train: bool = True, run_dir=None) -> NavRun:
+               *, progress: Callable[[NavRun], None] | None = None, train: bool = True, run_dir=None,
+               extra: Callable[[NavRun], dict] | None = None) -> NavRun:
     """Online IIL with the simulated supervisor: `n_episodes` episodes, tasks alternating in the
     order given (multi-task when there are several), training between episodes. Returns the
     `NavRun` (`episodes`: the rows). `progress(run)` is called after every episode
     (`run.episodes[-1]` is its row). With `run_dir` the run is checkpointed after every episode,
     continued from there when called again (module docstring), and `summary.json` is written when
-    it has all its episodes."""
+    it has all its episodes. `extra(run)`, called after each episode's training, adds its fields
+    to the episode's metrics row (saved with the checkpoint: a probe's measurements resume too)."""
     settings = settings or NavSettings()
     spec = run_spec(tasks, algo, seed, settings, protocol="online", memory_capacity=max(int(n_episodes), 1),
                     episodes=n_episodes)
@@ -519,7 +536,8 @@ def run_online(algo: str, tasks: Sequence[str], n_episodes: int, seed: int = 0, 
             ep = run_episode(envs[task], agent, sup, seed=episode_seed(seed, i), max_steps=settings.max_steps,
                              on_step=agent.observe, keep_info=True)
             row = run.learn(ep, i, task, demo, agent=agent, train=train)
-            run.save(ep, row, wall_s=wall_before + time.perf_counter() - t_run)
+            run.save(ep, row, wall_s=wall_before + time.perf_counter() - t_run,
+                     extra=None if extra is None else extra(run))
             if progress is not None:
                 progress(run)
         if rd is not None and len(run.episodes) >= n_episodes:

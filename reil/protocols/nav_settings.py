@@ -64,6 +64,19 @@ class NavSettings:
     as its longest sequence. On a finished 100-episode TH memory 8 lengths take 0.69 of the time
     per block, after 108 s of compiling; on OA every draw needs all 151 frames. It stays opt-in:
     the cuts change rounding, so the default keeps committed results reproducible (docs/snail.md)."""
+    bc_form: Literal["squared", "euclidean"] = "squared"
+    """The actor loss's BC error: the paper's `||pi(s) - a||^2`, or the authors' unsquared
+    `||pi(s) - a||` in m/s and rad/s (`SequenceLearner.bc_form` cites their code)."""
+    critic_action: Literal["scaled", "raw"] = "scaled"
+    """The critics' query action scaled to [-1, 1] (ours), or raw as the authors' critic takes it;
+    scaling multiplies `dQ/da` by 10 for `v` and 2.5 for `omega` (`SequenceLearner.critic_action`)."""
+    schedule: Literal["td3", "authors"] = "td3"
+    """The between-episode updates: TD3 blocks over uniform minibatches (SPEC 4), or the authors'
+    epochs, every stored sequence visited per epoch with a recency decay, an actor update after
+    every critic update (`SequenceLearner.schedule`; with `batch_size=1`, theirs exactly)."""
+    replay_decay: float = 0.005
+    """The "authors" schedule's recency decay: a sequence's `v`-th revisit is kept with
+    probability `exp(-replay_decay v)` (their `run_decay: -0.005`)."""
     demo: Demo = "last-success"
     """What conditions an episode: the last successful one, an expert demonstration, or none."""
     max_steps: int = MAX_STEPS
@@ -113,6 +126,10 @@ class NavSettings:
                      "length_buckets", "max_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.replay_decay < 0:
+            raise ValueError(f"replay_decay must be >= 0, got {self.replay_decay}")
+        if self.schedule == "authors" and self.length_buckets > 1:
+            raise ValueError("schedule='authors' computes over whole sequences: length_buckets must be 1")
         if self.epochs_per_episode < 0:
             raise ValueError(f"epochs_per_episode must be >= 0, got {self.epochs_per_episode}")
         if self.max_steps > MAX_STEPS:

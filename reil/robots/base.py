@@ -11,9 +11,11 @@ else; this package imports no middleware):
   `HumanSupervisor` the teleop window uses.
 
 `RobotEnv` joins source and sink into a Gymnasium-like env paced at the control rate. The task
-reward, termination and reset are task facts the robot cannot sense by itself, so they are
-functions the integration supplies (default: reward 1 per step, never terminal, a reset that
-waits for the person to reposition the robot).
+reward, termination, reset and the step's `info` are task facts the robot cannot sense by
+itself, so they are functions the integration supplies (default: reward 1 per step, never
+terminal, no reset, an empty info). `reil.robots.ros2.RobotNode` supplies all of them for a ROS 2
+robot: `info["success"]` from a success signal, which the navigation session reads to pick its
+next demonstration.
 """
 from __future__ import annotations
 
@@ -51,8 +53,8 @@ class RobotEnv(gym.Env):
                  action_space: gym.spaces.Box, *, hz: float, max_steps: int | None = None,
                  reward_fn: Callable[[np.ndarray, dict], float] | None = None,
                  terminated_fn: Callable[[np.ndarray, dict], bool] | None = None,
-                 reset_fn: Callable[[], None] | None = None, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep):
+                 reset_fn: Callable[[], None] | None = None, info_fn: Callable[[], dict] | None = None,
+                 clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep):
         if hz <= 0:
             raise ValueError(f"control rate must be > 0 Hz, got {hz}")
         self.source, self.sink = source, sink
@@ -62,6 +64,8 @@ class RobotEnv(gym.Env):
         self.reward_fn = reward_fn or (lambda obs, info: 1.0)
         self.terminated_fn = terminated_fn or (lambda obs, info: False)
         self.reset_fn = reset_fn
+        self.info_fn = info_fn or dict
+        """The step's info (e.g. `success`, `failure`), read after each observation; `t` is added."""
         self.clock, self.sleep = clock, sleep
         self._t = 0
         self._next = 0.0
@@ -73,7 +77,8 @@ class RobotEnv(gym.Env):
             self.reset_fn()
         self._t = 0
         self._next = self.clock()
-        return self.source.read(), {}
+        obs = self.source.read()
+        return obs, {**self.info_fn(), "t": 0}
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float32), self.action_space.low, self.action_space.high)
@@ -86,7 +91,7 @@ class RobotEnv(gym.Env):
             self._next = self.clock()
         obs = self.source.read()
         self._t += 1
-        info: dict = {}
+        info = {**self.info_fn(), "t": self._t}
         terminated = bool(self.terminated_fn(obs, info))
         truncated = self.max_steps is not None and self._t >= self.max_steps
         if terminated or truncated:
@@ -101,16 +106,30 @@ class JoyTeleop(TeleopDevice):
     """A joystick that arrives as messages (axes, buttons), e.g. ROS `sensor_msgs/Joy` on `/joy`.
 
     Call `on_joy(axes, buttons)` from the middleware callback; the button and axis numbers are
-    the same `GamepadMapping` as the pygame gamepad.
+    the same `GamepadMapping` as the pygame gamepad. With `timeout` (seconds on `clock`) a
+    joystick whose messages stop (unplugged, its driver died) reads as released after that long,
+    as the pygame gamepad does when unplugged: a take-over is never held by a silent device
+    (`joy_node` repeats its state at `autorepeat_rate`, 20 Hz by default).
     """
 
-    def __init__(self, controls: Controls, mapping: GamepadMapping = GamepadMapping()):
+    def __init__(self, controls: Controls, mapping: GamepadMapping = GamepadMapping(), *,
+                 clock: Callable[[], float] | None = None, timeout: float | None = None):
         super().__init__(controls)
+        if timeout is not None and (clock is None or timeout <= 0):
+            raise ValueError(f"a joystick timeout needs a clock and must be > 0 s, got {timeout}")
         self.mapping = mapping
+        self.clock, self.timeout = clock, timeout
         self._axes: tuple[float, ...] = ()
         self._buttons: tuple[int, ...] = ()
+        self._last = -float("inf")
+
+    @property
+    def stale(self) -> bool:
+        return self.timeout is not None and self.clock() - self._last > self.timeout
 
     def on_joy(self, axes: Sequence[float], buttons: Sequence[int]) -> None:
+        if self.clock is not None:
+            self._last = self.clock()
         m = self.mapping
         pressed = lambda b, seq: b < len(seq) and bool(seq[b])  # noqa: E731
         for b, flag in ((m.task_done_button, "_f_s"), (m.pause_button, "pause_requested"), (m.quit_button, "quit_requested")):
@@ -122,13 +141,13 @@ class JoyTeleop(TeleopDevice):
         pass  # no pygame events: messages arrive through on_joy
 
     def _axis(self, i: int) -> float:
-        v = self._axes[i] if i < len(self._axes) else 0.0
+        v = self._axes[i] if i < len(self._axes) and not self.stale else 0.0
         return 0.0 if abs(v) < self.mapping.deadzone else float(np.clip(v, -1.0, 1.0))
 
     @property
     def takeover(self) -> bool:
         b = self.mapping.takeover_button
-        return b < len(self._buttons) and bool(self._buttons[b])
+        return b < len(self._buttons) and bool(self._buttons[b]) and not self.stale
 
     def action(self) -> np.ndarray:
         # ROS Joy axes are up/left positive; the shared stick mapping expects SDL's right/down positive

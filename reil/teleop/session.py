@@ -75,7 +75,7 @@ class EpisodeResult:
 class Session:
     def __init__(self, env, supervisor, *, run_dir: RunDir | None = None, dataset: DatasetWriter | None = None,
                  train_mode: str = "step", agent=None, seed: int = 0, chunk: int = 100,
-                 snapshot_every: int = 250, max_steps: int | None = None, between=None):
+                 snapshot_every: int = 50, max_steps: int | None = None, between=None):
         if train_mode not in TRAIN_MODES:
             raise ValueError(f"train mode must be one of {', '.join(TRAIN_MODES)}, got {train_mode!r}")
         if run_dir is None and train_mode != "none":
@@ -83,6 +83,10 @@ class Session:
         self.env, self.supervisor, self.rd, self.dataset = env, supervisor, run_dir, dataset
         self.train_mode = train_mode
         self.snapshot_every = snapshot_every
+        """Background mode: steps between memory snapshots for the trainer (and the first as soon
+        as the memory holds a minibatch), so that it trains during the first episode."""
+        self._fed_at = -1  # env_steps of the latest snapshot
+        self._prepared = False  # `prepare` compiled the update: the trainer's first chunk only runs
         self.max_steps = max_steps
         self.between = between if between is not None else _run_reporting
         """Runs between-episode work (`between(fn, status)`): directly, or a window's
@@ -98,6 +102,9 @@ class Session:
         if run_dir is not None:
             self._load_learner()
             self._link_dataset()
+        if dataset is not None and dataset.source is None:  # the provenance of the episodes it records
+            dataset.begin_source(supervisor, algorithm=run_dir.run.get("algo") if run_dir is not None else None,
+                                 seed=self.seed)
         act_dim = int(np.prod(env.action_space.shape))
         self.agent = agent if agent is not None else self._default_agent(act_dim)
         self.noise = StepNoise(self.seed, act_dim, start=self.counters["env_steps"])
@@ -118,6 +125,7 @@ class Session:
         if self.train_mode == "background":
             self.trainer = BackgroundTrainer(self.online.learner, self.online.state, self.seed,
                                              updates_done=self.counters.get("background_updates", 0), chunk=self._chunk())
+            self._updates_at_start = self.trainer.updates_done
             self._feed()
 
     def _link_dataset(self) -> None:
@@ -149,6 +157,58 @@ class Session:
     def _feed(self) -> None:
         rows = min(self.online.env_steps, self.config.buffer_capacity)
         self.trainer.feed(copy_memory(self.online.buffer), rows, self.online.env_steps)
+        self._fed_at = self.online.env_steps
+
+    def preparation(self) -> list[tuple[str, object]]:
+        """What to compile before the first episode, as (label, work) stages, so that the
+        learner trains from the first episode on rather than compiling during it: the acting
+        step and the learner's update (a chunk run on a copy of the memory, its result
+        discarded: the learner is unchanged). `reil teleop` runs them behind its "preparing
+        the learner" screen; without them the first call of each compiles where it happens."""
+        if self.online is None or self.train_mode == "none":
+            return []
+        obs_dim = self.online.learner.obs_dim
+
+        def act() -> None:
+            self.agent.act(np.zeros(obs_dim, np.float32))
+
+        def update() -> None:
+            if self.train_mode == "background":
+                t = self.trainer
+                state, _ = self.online.learner.train(t.state, copy_memory(self.online.buffer),
+                                                     jax.random.fold_in(t._key, 0), t.chunk)
+            else:
+                from reil.interaction.online import add_and_train
+
+                from reil.interaction.seeding import train_key
+
+                zero_a = np.zeros(self.online.learner.act_dim, np.float32)
+                row = step_to_row(Step(obs=np.zeros(obs_dim, np.float32), action=zero_a, agent_action=zero_a, label=None,
+                                       f_demo=0, f_demo_next=0, r_task=0.0, terminated=False, truncated=False,
+                                       next_obs=np.zeros(obs_dim, np.float32), f_s=False))
+                state, *_ = add_and_train(self.online.learner, self.online.state, copy_memory(self.online.buffer), row,
+                                          train_key(self.seed, 0), self.config.updates_per_step)
+            jax.block_until_ready(state)
+            self._prepared = True
+
+        return [("compiling the acting step", act), (f"compiling the learner's update ({self._update_size()})", update)]
+
+    def _update_size(self) -> str:
+        if self.train_mode == "background":
+            return f"chunks of {self.trainer.chunk} updates"
+        return f"{self.config.updates_per_step} updates per step"
+
+    def prepare(self, run=None) -> list[float]:
+        """Run `preparation()`: through `run(stages)` (a window's `prepare`), or here."""
+        stages = self.preparation()
+        if run is not None:
+            return run(stages)
+        out = []
+        for _, fn in stages:
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+        return out
 
     def _observe(self, step: Step) -> None:
         if self.online is None or self.train_mode == "none":
@@ -158,7 +218,8 @@ class Session:
             return
         self.online.buffer = _store(self.online.buffer, step_to_row(step))
         self.online.env_steps += 1
-        if self.online.env_steps % self.snapshot_every == 0:
+        n, batch = self.online.env_steps, self.config.batch_size
+        if n - self._fed_at >= self.snapshot_every or (self._fed_at < batch <= n):
             self._feed()
 
     # ----------------------------------------------------------------- episodes
@@ -224,11 +285,26 @@ class Session:
         return self.online.scalar_metrics() if self.online is not None else {}
 
     def learner_status(self) -> str:
-        if self.trainer is not None:
-            return f"learner: {self.trainer.updates_done} updates ({self.trainer.pending} pending)"
-        if self.online is not None and self.train_mode == "step":
-            return f"learner: {self.config.updates_per_step} updates/step"
-        return "learner: off"
+        """What the learner is doing now, as "<phase>: detail" (phases: compiling, waiting,
+        training, behind, idle, off); every number in it moves while the session runs."""
+        if self.online is None or self.train_mode == "none":
+            return "off: this session does not learn"
+        n, batch = self.online.env_steps, self.config.batch_size
+        rows = min(n, self.config.buffer_capacity)
+        if rows < batch:
+            return f"waiting: first update after {batch} stored steps ({rows} so far)"
+        if self.trainer is None:  # "step": the updates run inside each step
+            done = (n - batch + 1) * self.config.updates_per_step
+            return f"training: {self.config.updates_per_step} updates per step, {done} updates"
+        t = self.trainer
+        done, owed = t.updates_done, max(t.ratio * n - t.updates_done, 0)
+        if t.training and not self._prepared and done == self._updates_at_start:
+            return f"compiling: the first update ({owed} updates owed)"
+        if t.training:
+            return f"training: {done} updates, {owed} behind"
+        if owed >= t.chunk:
+            return f"behind: {done} updates, {owed} owed (next snapshot in {self._fed_at + self.snapshot_every - n} steps)"
+        return f"idle: {done} updates, up to date"
 
     def close(self) -> None:
         try:

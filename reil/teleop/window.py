@@ -1,4 +1,5 @@
-"""The teleop window: the scene, a HUD, and real-time pacing of the environment.
+"""The teleop window: the scene, a HUD, real-time pacing of the environment, and saving what
+the window shows (a video of the session, screenshots).
 
 `PacedEnv` wraps the environment so that the one interaction loop
 (`reil.interaction.loop.run_episode`) runs unchanged: each `step` returns only at the next
@@ -6,63 +7,193 @@ control tick (50 Hz CartPole, 2 Hz navigation, times `speed`), and while it wait
 keeps drawing and reading events. Waiting *after* the step means the supervisor's
 `wants_control` is asked right at the tick, with the input the person gave while watching
 the new state (no extra period of latency).
+
+The HUD is laid out by measured width (`font.size`): every line is wrapped, or a word too long
+for the panel abbreviated, so that nothing runs past the panel at any window size; what does
+not fit below is left out rather than drawn over (`TeleopWindow.text_rects` lists what was
+drawn, for tests).
 """
 from __future__ import annotations
 
 import collections
 import threading
 import time
-from typing import Callable
+from pathlib import Path
+from typing import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
 
 from reil.supervisors.human import HumanSupervisor
 
-SceneFn = Callable[[object, object], np.ndarray]  # (obs, env) -> RGB uint8 (H, W, 3)
-HUD_WIDTH = 280
+SceneFn = Callable[[object, object, tuple[int, int]], object]  # (obs, env, (w, h)) -> RGB uint8 (H, W, 3) or a pygame Surface
+DEFAULT_SIZE = (900, 400)  # the whole window (scene + HUD), pixels
+SMALL_SIZE = (640, 300)
+SCREENSHOT_KEY = "S"
+GIF_MAX_FPS = 25.0  # browsers play GIF frame delays under 20 ms slowly (as 100 ms); 40 ms is safe
+GIF_MAX_FRAMES = 1500  # a GIF is encoded at the end, from memory: a minute at 25 frames per second
+
+BG, PANEL_BG, TEXT, DIM = (24, 24, 28), (34, 34, 40), (225, 225, 225), (150, 150, 155)
+PERSON, AGENT, WARN, REC = (255, 150, 40), (90, 170, 255), (255, 90, 90), (235, 60, 60)
+PHASE_COLORS = {"compiling": (255, 210, 90), "training": (130, 220, 130), "waiting": (170, 190, 230),
+                "idle": DIM, "behind": (255, 170, 90), "off": DIM}
 
 
 class TeleopQuit(Exception):
     """The person closed the window or pressed Esc."""
 
 
+def fit_text(font, text: str, width: int) -> list[str]:
+    """`text` wrapped at spaces into lines no wider than `width` pixels (measured with
+    `font.size`); a word wider than a whole line is cut and ends in an ellipsis."""
+    lines: list[str] = []
+    cur = ""
+    for word in text.split():
+        cand = f"{cur} {word}" if cur else word
+        if font.size(cand)[0] <= width:
+            cur = cand
+            continue
+        if cur:
+            lines.append(cur)
+        cur = word if font.size(word)[0] <= width else _abbreviate(font, word, width)
+    if cur:
+        lines.append(cur)
+    return lines or [""]
+
+
+def _abbreviate(font, word: str, width: int) -> str:
+    while word and font.size(word + "…")[0] > width:
+        word = word[:-1]
+    return word + "…" if word else ""
+
+
+def hud_width(window_width: int) -> int:
+    """The HUD panel's width: a third of the window, at least 200 px."""
+    return max(200, window_width // 3)
+
+
+class VideoRecorder:
+    """What the window shows, one video frame per drawn window frame, played at `fps` (the
+    window's frame rate): MP4 (or any ffmpeg format) through imageio's ffmpeg plugin, streamed
+    to disk; GIF through imageio's pillow plugin, encoded when the recording closes, so it is
+    for short clips (at most `GIF_MAX_FRAMES` frames), keeping every k-th window frame so that
+    it plays at `GIF_MAX_FPS` or less. Where the machine draws fewer frames than `fps`, the
+    video plays faster than the session ran."""
+
+    def __init__(self, path, fps: float):
+        import imageio.v2 as imageio
+
+        self.path = Path(path)
+        self.gif = self.path.suffix.lower() == ".gif"
+        self.every = max(1, int(np.ceil(fps / GIF_MAX_FPS))) if self.gif else 1
+        self.fps = fps / self.every
+        self.frames = 0  # written (or, for a GIF, kept)
+        self.full = False
+        self._seen = 0
+        self._gif_frames: list[np.ndarray] = []
+        self._writer = None
+        if not self.gif:
+            self._writer = imageio.get_writer(self.path, fps=self.fps, codec="libx264", quality=7,
+                                              macro_block_size=1, pixelformat="yuv420p")
+
+    def add(self, frame: np.ndarray) -> None:
+        self._seen += 1
+        if (self._seen - 1) % self.every or self.full:
+            return
+        if self.gif:
+            if len(self._gif_frames) >= GIF_MAX_FRAMES:
+                self.full = True
+                return
+            self._gif_frames.append(frame)
+        else:
+            h, w = frame.shape[:2]  # yuv420p needs even sides
+            frame = np.ascontiguousarray(frame[:h - h % 2, :w - w % 2])
+            if self.frames:
+                self._writer.append_data(frame)
+            else:
+                import warnings
+
+                with warnings.catch_warnings():
+                    # the first frame starts ffmpeg: the forked child execs at once and runs no JAX
+                    warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+                    self._writer.append_data(frame)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        elif self.gif and self._gif_frames:
+            import imageio.v3 as iio
+
+            iio.imwrite(self.path, np.stack(self._gif_frames), plugin="pillow",
+                        duration=round(1000.0 / self.fps), loop=0, optimize=True)
+            self._gif_frames = []
+
+
 class TeleopWindow:
-    def __init__(self, human: HumanSupervisor, scene: SceneFn, scene_size: tuple[int, int], *,
-                 title: str = "reil teleop", max_fps: float = 60.0):
+    def __init__(self, human: HumanSupervisor, scene: SceneFn, size: tuple[int, int] = DEFAULT_SIZE, *,
+                 title: str = "reil teleop", max_fps: float = 60.0, record_video=None, screenshot_dir="."):
         import pygame
 
         self._pg = pygame
         pygame.init()
         self.human = human
         self.scene = scene
-        w, h = scene_size
-        self.size = (w + HUD_WIDTH, max(h, 360))
+        self.size = (int(size[0]), int(size[1]))
+        self.hud_w = hud_width(self.size[0])
+        self.scene_size = (self.size[0] - self.hud_w, self.size[1])
+        self.panel = pygame.Rect(self.scene_size[0], 0, self.hud_w, self.size[1])
         self.screen = pygame.display.set_mode(self.size)
         pygame.display.set_caption(title)
-        self.font = pygame.font.Font(None, 22)
-        self.big = pygame.font.Font(None, 34)
+        fs = max(14, min(22, self.size[1] // 18))
+        self.font = pygame.font.Font(None, fs)
+        self.small = pygame.font.Font(None, max(13, fs - 3))
+        self.big = pygame.font.Font(None, int(fs * 1.5))
+        self.max_fps = max_fps
         self.min_frame_s = 1.0 / max_fps
         self.paused = False
         self.quit = False
         self.busy = False  # inside `run_while`
         self.hud: dict = {"episode": 0, "supervised": 0, "supervised_total": 0, "steps": 0, "rates": [],
-                          "learner": ""}
+                          "learner": "", "hz": None}
+        self.learner_status: Callable[[], str] | None = None
+        """Called every frame for the learner line (what the learner is doing right now)."""
+        self.preparing: dict | None = None  # the "preparing the learner" screen's state
         self.frame_times: collections.deque = collections.deque(maxlen=600)
         self.frame_count = 0  # frames drawn since the window opened
+        self.text_rects: list = []
+        """(rect, text, bounds) of every text drawn in the last frame: where its rendered surface
+        went, and the rectangle (HUD panel, scene, window) it must stay inside."""
+        self._bounds = pygame.Rect(0, 0, *self.size)
+        self.recorder = VideoRecorder(record_video, max_fps) if record_video else None
+        self.screenshot_dir = Path(screenshot_dir)
+        self.screenshots: list[Path] = []
+        self._notice: tuple[str, float] | None = None  # (text, until perf_counter)
         self._scene_surf = None
+        self._cache: dict = {}
         self._last_frame = 0.0
 
     # ----------------------------------------------------------------- scene and events
     def show(self, obs, env) -> None:
-        img = np.ascontiguousarray(self.scene(obs, env)[..., :3])
-        self._scene_surf = self._pg.surfarray.make_surface(img.swapaxes(0, 1))
+        img = self.scene(obs, env, self.scene_size)
+        if isinstance(img, self._pg.Surface):
+            surf = img
+        else:
+            surf = self._pg.surfarray.make_surface(np.ascontiguousarray(np.asarray(img)[..., :3]).swapaxes(0, 1))
+        if surf.get_size() != self.scene_size:  # keep the aspect ratio, centred
+            sw, sh = surf.get_size()
+            k = min(self.scene_size[0] / sw, self.scene_size[1] / sh)
+            surf = self._pg.transform.smoothscale(surf, (max(1, round(sw * k)), max(1, round(sh * k))))
+        self._scene_surf = surf
 
     def pump(self) -> None:
         pg = self._pg
         for event in pg.event.get():
             if event.type == pg.QUIT:
                 self.quit = True
+            elif event.type == pg.KEYDOWN and event.key == pg.K_s:
+                self.screenshot()
             self.human.handle_event(event)
         if self.human.take_pause_request():
             self.paused = not self.paused
@@ -110,7 +241,7 @@ class TeleopWindow:
                 except TeleopQuit:
                     pass
                 if time.perf_counter() - self._last_frame >= self.min_frame_s:
-                    self.hud["learner"] = f"{status} {time.perf_counter() - t0:.0f} s"
+                    self.hud["learner"] = f"{status.rstrip('.')} ({time.perf_counter() - t0:.0f} s)"
                     self.frame()
                 thread.join(max(self._last_frame + self.min_frame_s - time.perf_counter(), 0.0005))
         finally:
@@ -118,6 +249,32 @@ class TeleopWindow:
         if "error" in out:
             raise out["error"]
         return out.get("value")
+
+    def prepare(self, stages: Sequence[tuple[str, Callable[[], object]]], title: str = "preparing the learner") -> list[float]:
+        """Run `stages` ((label, work) pairs, in order, in a thread) behind a full-window screen:
+        the title, each stage with its time (the running one with its seconds so far) and a
+        moving bar. A stage that returns a list of stages appends them. Returns each stage's
+        seconds. Esc is remembered as in `run_while`."""
+        stages, times = list(stages), []
+        self.preparing = {"title": title, "labels": [s[0] for s in stages], "times": times, "t0": time.perf_counter()}
+
+        def work() -> None:
+            i = 0
+            while i < len(stages):
+                t = time.perf_counter()
+                more = stages[i][1]()
+                times.append(time.perf_counter() - t)
+                if isinstance(more, list):
+                    stages.extend(more)
+                    self.preparing["labels"] = [s[0] for s in stages]
+                self.preparing["t0"] = time.perf_counter()
+                i += 1
+
+        try:
+            self.run_while(work, title)
+        finally:
+            self.preparing = None
+        return times
 
     def idle(self, seconds: float) -> None:
         self.wait_until(time.perf_counter() + seconds)
@@ -128,53 +285,242 @@ class TeleopWindow:
         n = sum(1 for t in self.frame_times if now - t <= over_s)
         return n / over_s
 
+    # ----------------------------------------------------------------- saving what it shows
+    def grab(self) -> np.ndarray:
+        """The window's current image, RGB uint8 (H, W, 3)."""
+        return np.ascontiguousarray(self._pg.surfarray.array3d(self.screen).swapaxes(0, 1))
+
+    def screenshot(self) -> Path:
+        """The window as a PNG in `screenshot_dir` (the `S` key)."""
+        import imageio.v3 as iio
+
+        self.screenshot_dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = self.screenshot_dir / f"reil-screenshot-{stamp}-{len(self.screenshots):03d}.png"
+        iio.imwrite(path, self.grab())
+        self.screenshots.append(path)
+        self._notice = (f"screenshot saved: {path}", time.perf_counter() + 3.0)
+        return path
+
     # ----------------------------------------------------------------- drawing
     def frame(self) -> None:
         pg = self._pg
-        self.screen.fill((24, 24, 28))
-        if self._scene_surf is not None:
-            self.screen.blit(self._scene_surf, (0, 0))
-        self._draw_hud()
+        self.screen.fill(BG)
+        self.text_rects = []
+        if self.preparing is not None:
+            self._bounds = pg.Rect(0, 0, *self.size)
+            self._draw_preparing()
+        else:
+            if self._scene_surf is not None:
+                sw, sh = self._scene_surf.get_size()
+                self.screen.blit(self._scene_surf, ((self.scene_size[0] - sw) // 2, (self.scene_size[1] - sh) // 2))
+            if self._driving():  # the take-over, unmistakable: a frame round the scene too
+                pg.draw.rect(self.screen, PERSON, (0, 0, *self.scene_size), 5)
+            if self.paused:
+                self._bounds = pg.Rect(0, 0, *self.scene_size)
+                self._banner("PAUSED (P to resume)", WARN, 0, self.scene_size[0], self.scene_size[1] // 2 - 20)
+            self._bounds = self.panel
+            self._draw_hud()
         pg.display.flip()
+        if self.recorder is not None and self.preparing is None and self._scene_surf is not None:
+            self.recorder.add(self.grab())  # from the first episode's first scene on
         self._last_frame = time.perf_counter()
         self.frame_times.append(self._last_frame)
         self.frame_count += 1
 
-    def _text(self, s: str, x: int, y: int, color=(220, 220, 220), font=None) -> int:
-        surf = (font or self.font).render(s, True, color)
-        self.screen.blit(surf, (x, y))
-        return y + surf.get_height() + 4
+    def _driving(self) -> bool:
+        return self.human._driver() is not None
+
+    def _line(self, s: str, x: int, y: int, width: int, color=TEXT, font=None, bottom: int | None = None) -> int:
+        """`s` wrapped to `width` at (x, y); returns the y below it. Lines that would end below
+        `bottom` are not drawn (the return value then says where they would have ended)."""
+        font = font or self.font
+        bottom = self.size[1] if bottom is None else bottom
+        for part in self._fit(font, s, width):
+            h = font.get_linesize()
+            if y + h <= bottom:
+                surf = self._render(font, part, color)
+                rect = self.screen.blit(surf, (x, y))
+                self.text_rects.append((rect, part, self._bounds))
+            y += h
+        return y + 2
+
+    def _fit(self, font, s: str, width: int) -> list[str]:
+        key = ("fit", id(font), s, width)
+        if key not in self._cache:
+            self._cache[key] = fit_text(font, s, width)
+        return self._cache[key]
+
+    def _render(self, font, s: str, color):
+        """`font.render`, remembered: the HUD draws mostly the same lines 60 times a second."""
+        key = ("surf", id(font), s, color)
+        if key not in self._cache:
+            if len(self._cache) > 2000:
+                self._cache.clear()
+            self._cache[key] = font.render(s, True, color)
+        return self._cache[key]
+
+    def _banner(self, s: str, color, x: int, w: int, y: int) -> int:
+        pg = self._pg
+        surf = self.big.render(fit_text(self.big, s, w - 16)[0], True, (20, 20, 20))
+        h = surf.get_height() + 12
+        pg.draw.rect(self.screen, color, (x, y, w, h))
+        rect = self.screen.blit(surf, (x + (w - surf.get_width()) // 2, y + 6))
+        self.text_rects.append((rect, s, self._bounds))
+        return y + h
+
+    def _draw_preparing(self) -> None:
+        pg, p = self._pg, self.preparing
+        w, h = self.size
+        x, width = 24, w - 48
+        y = self._line(p["title"], x, h // 6, width, TEXT, self.big)
+        now = time.perf_counter()
+        for i, label in enumerate(p["labels"]):
+            if i < len(p["times"]):
+                y = self._line(f"done: {label} ({p['times'][i]:.1f} s)", x, y + 4, width, DIM)
+            elif i == len(p["times"]):
+                y = self._line(f"{label} ({now - p['t0']:.0f} s)", x, y + 4, width, PHASE_COLORS["compiling"])
+            else:
+                y = self._line(f"next: {label}", x, y + 4, width, DIM)
+        bar = pg.Rect(x, y + 12, width, 10)  # indeterminate: a block sliding back and forth
+        pg.draw.rect(self.screen, (70, 70, 80), bar, 1)
+        k = (np.sin(now * 2.5) + 1) / 2
+        pg.draw.rect(self.screen, PHASE_COLORS["compiling"], (bar.x + int(k * (bar.w - bar.w // 5)), bar.y, bar.w // 5, bar.h))
+        self._line(f"step {min(len(p['times']) + 1, len(p['labels']))} of {len(p['labels'])}; the first episode "
+                   "starts when this is done", x, bar.bottom + 10, width, DIM, self.small)
 
     def _draw_hud(self) -> None:
-        pg, h = self._pg, self.hud
-        x = self.size[0] - HUD_WIDTH + 12
-        driving = self.human._driver() is not None
-        y = self._text("YOU DRIVE" if driving else "agent drives", x, 12,
-                       (255, 170, 60) if driving else (120, 200, 255), self.big)
-        y = self._text(f"episode {h['episode']}   step {h['steps']}", x, y + 6)
-        y = self._text(f"supervised this episode: {h['supervised']}", x, y)
-        y = self._text(f"supervised in total: {h['supervised_total']}", x, y)
+        pg, h, panel = self._pg, self.hud, self.panel
+        pg.draw.rect(self.screen, PANEL_BG, panel)
+        pad = 10
+        x, w = panel.x + pad, panel.w - 2 * pad
+        who = getattr(self.human, "driver_name", "you")
+        if self._driving():
+            y = self._banner(f"{who.upper()} DRIVE{'' if who == 'you' else 'S'}", PERSON, panel.x, panel.w, 0)
+            hint = "release Space to hand back" if who == "you" else "the simulated supervisor took over"
+        else:
+            y = self._banner("AGENT DRIVES", AGENT, panel.x, panel.w, 0)
+            hint = "hold Space to take over" if who == "you" else "the supervisor watches"
+        y = self._line(hint, x, y + 2, w, DIM, self.small)
+        # the key help is laid out first, from the bottom; the rest stops above it
+        keys = self._key_help()
+        key_lines = sum(len(self._fit(self.small, k, w)) for k in keys)
+        key_top = panel.bottom - pad - key_lines * self.small.get_linesize() - 2 * len(keys)
+        # inside `run_while` its own status (the between-episode work) says what is happening
+        status = h.get("learner", "") if self.busy or self.learner_status is None else self.learner_status()
+        sec = f" ({h['steps'] / h['hz']:.1f} s)" if h.get("hz") else ""
+        y = self._line(f"episode {h['episode']}, step {h['steps']}{sec}", x, y + 4, w, bottom=key_top)
+        y = self._line(f"supervised: {h['supervised']} steps this episode, {h['supervised_total']} in total",
+                       x, y, w, bottom=key_top)
         rates = h["rates"][-40:]
         if rates:
-            y = self._text(f"intervention rate: last {rates[-1]:.0%}, mean(5) {np.mean(rates[-5:]):.0%}", x, y)
-            bw, bh = HUD_WIDTH - 24, 60
-            pg.draw.rect(self.screen, (60, 60, 70), (x, y, bw, bh), 1)
-            pts = [(x + int(i * (bw - 1) / max(len(rates) - 1, 1)), y + bh - 1 - int(r * (bh - 2))) for i, r in enumerate(rates)]
-            if len(pts) > 1:
-                pg.draw.lines(self.screen, (255, 170, 60), False, pts, 2)
-            y += bh + 6
-        if h.get("learner"):
-            y = self._text(h["learner"], x, y, (170, 220, 170))
-        y = self._text(f"{self.fps():.0f} fps", x, y, (140, 140, 140))
-        if self.paused:
-            self._text("PAUSED (P)", x, y + 8, (255, 90, 90), self.big)
-        keys = ["Space hold: take over", "arrows: steer", "Enter: task done (f_s)", "P: pause   Esc: quit"]
-        yy = self.size[1] - 4 - len(keys) * 20
+            y = self._line(f"intervention rate: {rates[-1]:.0%} last episode, {np.mean(rates[-5:]):.0%} mean of "
+                           f"last {min(len(rates), 5)}", x, y, w, bottom=key_top)
+        # the learner and the frame rate come before the plot: they matter more
+        if status:
+            phase = status.split(":", 1)[0].split()[0] if status else ""
+            y = self._line(f"learner: {status}", x, y, w, PHASE_COLORS.get(phase, (170, 220, 170)), bottom=key_top)
+        fps = f"{self.fps():.0f} fps"
+        if self.recorder is not None:
+            fps += f", REC {self.recorder.path.name}: {self.recorder.frames} frames" + (" (full)" if self.recorder.full else "")
+        y = self._line(fps, x, y, w, REC if self.recorder is not None else DIM, self.small, bottom=key_top)
+        if self._notice is not None:
+            if time.perf_counter() < self._notice[1]:
+                y = self._line(self._notice[0], x, y, w, (200, 230, 160), self.small, bottom=key_top)
+            else:
+                self._notice = None
+        if rates and len(rates) > 1:
+            self._plot(rates, x, y + 2, w, key_top - 4)
+        yy = key_top
         for k in keys:
-            yy = self._text(k, x, yy, (140, 140, 140)) - 4
+            yy = self._line(k, x, yy, w, DIM, self.small)
+
+    def _key_help(self) -> list[str]:
+        if getattr(self.human, "driver_name", "you") == "you":
+            return ["Space (hold): take over; arrows: steer", "Enter: task done; P: pause",
+                    f"{SCREENSHOT_KEY}: screenshot; Esc: quit"]
+        return ["P: pause", f"{SCREENSHOT_KEY}: screenshot; Esc: quit"]
+
+    def _plot(self, rates: list[float], x: int, top: int, w: int, bottom: int) -> None:
+        """Supervised steps per episode (%), the last episodes, with labelled axes; drawn only
+        where at least 40 px of plot fit."""
+        pg, f = self._pg, self.small
+        lh = f.get_linesize()
+        y_label_w = f.size("100%")[0] + 4
+        px, pw = x + y_label_w, w - y_label_w
+        ptop, pbottom = top + lh + 2, bottom - lh - 2  # title above, the x axis's labels below
+        if pbottom - ptop < 40 or pw < 60:
+            return
+        self._line("supervised steps per episode", x, top, w, DIM, f)
+        ph = pbottom - ptop
+        pg.draw.line(self.screen, DIM, (px, ptop), (px, pbottom))
+        pg.draw.line(self.screen, DIM, (px, pbottom), (px + pw, pbottom))
+        for frac, lab in ((1.0, "100%"), (0.0, "0%")):
+            ty = pbottom - int(frac * ph)
+            pg.draw.line(self.screen, DIM, (px - 3, ty), (px, ty))
+            surf = self._render(f, lab, DIM)
+            yy = min(max(ty - surf.get_height() // 2, ptop), pbottom - surf.get_height() // 2)
+            self.text_rects.append((self.screen.blit(surf, (px - 4 - surf.get_width(), max(yy, top))), lab, self._bounds))
+        first = self.hud["episode"] - len(rates)
+        pts = [(px + int(i * (pw - 1) / (len(rates) - 1)), pbottom - int(r * ph)) for i, r in enumerate(rates)]
+        pg.draw.aalines(self.screen, PERSON, False, pts)
+        ly = pbottom + 2
+        left, right = self._render(f, f"ep {max(first, 0)}", DIM), self._render(f, f"episode {self.hud['episode'] - 1}", DIM)
+        self.text_rects.append((self.screen.blit(left, (px, ly)), f"ep {max(first, 0)}", self._bounds))
+        if right.get_width() + left.get_width() + 8 <= pw:
+            self.text_rects.append((self.screen.blit(right, (px + pw - right.get_width(), ly)), "episode", self._bounds))
 
     def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
         self._pg.display.quit()
+
+
+class WatchedSupervisor(HumanSupervisor):
+    """A simulated supervisor driving a teleop window (`reil teleop --supervisor simulated`: a
+    demonstration, a recorded video): `inner` decides and acts, the keyboard only pauses, takes
+    screenshots and quits (Space does nothing)."""
+
+    driver_name = "supervisor"
+
+    def __init__(self, inner, keyboard):
+        super().__init__([keyboard])
+        self.inner = inner
+        self._driving = False
+
+    def _driver(self):
+        return self.inner if self._driving else None
+
+    def between_episodes(self) -> None:
+        """The last episode's take-over is over: the HUD says so until the next one."""
+        self._driving = False
+
+    def reset(self, obs, info=None) -> None:
+        super().reset(obs, info)
+        self._driving = False
+        self.inner.reset(obs, info)
+
+    def wants_control(self, obs, info=None) -> bool:
+        was, self._driving = self._driving, bool(self.inner.wants_control(obs, info))
+        self.takeovers += int(self._driving and not was)
+        return self._driving
+
+    def act(self, obs, info=None) -> np.ndarray:
+        return self.inner.act(obs, info)
+
+    def label(self, obs, info=None):
+        return self.inner.label(obs, info)
+
+    def task_done(self, obs, info=None) -> bool:
+        return bool(self.inner.task_done(obs, info))
+
+    @property
+    def task_done_pending(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        super().close()
+        self.inner.close()
 
 
 class PacedEnv(gym.Wrapper):
@@ -189,6 +535,7 @@ class PacedEnv(gym.Wrapper):
         self.period = 1.0 / (hz * speed)
         self.start_delay_s = start_delay_s
         self._next = 0.0
+        window.hud["hz"] = hz
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -211,25 +558,15 @@ class PacedEnv(gym.Wrapper):
 
 
 # --------------------------------------------------------------------------- scenes
-CARTPOLE_SCENE = (600, 360)
-NAV_SCENE = (640, 320)
+def cartpole_scene(obs, env, size=(600, 400)):
+    """The environment's own drawing (`draw_cartpole_surface`, also its rgb_array / human
+    render) at the window's scene size."""
+    from reil.envs.cartpole import draw_cartpole_surface
+
+    return draw_cartpole_surface(np.asarray(obs), *size)
 
 
-def cartpole_scene(obs, env) -> np.ndarray:
-    from reil.envs.cartpole import draw_cartpole
-
-    return draw_cartpole(np.asarray(obs), *CARTPOLE_SCENE)
-
-
-def nav_scene(obs, env) -> np.ndarray:
-    """The camera frame enlarged (nearest neighbour, what the agent sees) beside the top-down map."""
-    w, h = NAV_SCENE
-    half = w // 2
-    cam = np.asarray(obs, np.uint8)
-    k = max(1, min(half // cam.shape[1], h // cam.shape[0]))
-    big = cam.repeat(k, axis=0).repeat(k, axis=1)
-    out = np.full((h, w, 3), 30, np.uint8)
-    out[:big.shape[0], :big.shape[1]] = big[:h, :half]
-    top = np.asarray(env.unwrapped.top_down_map(half), np.uint8)[:h, :half, :3]
-    out[:top.shape[0], half:half + top.shape[1]] = top
-    return out
+def nav_scene(obs, env, size=None) -> np.ndarray:
+    """The environment's `view`: the camera frame the agent saw at this step, enlarged, beside
+    the top-down map (the window scales it to its scene size)."""
+    return env.unwrapped.view(np.asarray(obs, np.uint8))

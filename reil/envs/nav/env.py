@@ -53,6 +53,7 @@ OMEGA_MAX = 0.4
 A_MAX = np.array([V_MAX, OMEGA_MAX], dtype=np.float32)
 MAX_EPISODE_STEPS = 75
 DEFAULT_GAMMA = 0.95
+VIEW_SIZE = (640, 320)  # (width, height) of `render()`'s image: camera x8 and the room from above
 
 
 def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
@@ -68,13 +69,13 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Rend
 class NavEnv(gym.Env):
     """Shared simulation, control and bookkeeping; subclasses place the scene and judge it."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 2}
     task: str = ""
 
     def __init__(self, render_mode: str | None = None, gamma: float = DEFAULT_GAMMA,
                  max_episode_steps: int = MAX_EPISODE_STEPS, drive: DriveParams | None = None):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r} not supported; use 'rgb_array' or None")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode {render_mode!r} not supported; use 'rgb_array', 'human' or None")
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
         self.render_mode = render_mode
@@ -100,6 +101,7 @@ class NavEnv(gym.Env):
         self._camera = m.camera("front").id
         self._renderer = make_renderer(m, M.CAMERA_HEIGHT, M.CAMERA_WIDTH)
         self._map_renderer: mujoco.Renderer | None = None
+        self._human = None  # the pygame window of render_mode="human", opened on first draw
         self._drive_state = DriveState()
         self._t = 0
         self._last_contact = ""
@@ -131,7 +133,10 @@ class NavEnv(gym.Env):
         self._drive_state = DriveState()
         self._t = 0
         self._last_contact = ""
-        return self._observe(), self._info(False, "")
+        obs = self._observe()
+        if self.render_mode == "human":
+            self._human_show(obs)
+        return obs, self._info(False, "")
 
     def step(self, action):
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -A_MAX, A_MAX)
@@ -141,18 +146,52 @@ class NavEnv(gym.Env):
         terminated = success or bool(failure)
         truncated = (not terminated) and self._t >= self.max_episode_steps
         reward = self.success_reward if success else 1.0
-        return self._observe(), reward, terminated, truncated, self._info(success, failure)
+        obs = self._observe()
+        if self.render_mode == "human":
+            self._human_show(obs)
+        return obs, reward, terminated, truncated, self._info(success, failure)
 
     def render(self):
+        """`rgb_array`: `view()`, the camera frame enlarged beside the top-down map (640x320,
+        large enough to watch or record; the observation stays the 40x30 frame); `human`: the
+        same image in a pygame window (returns None)."""
         if self.render_mode == "rgb_array":
-            return self._observe()
+            return self.view()
+        if self.render_mode == "human":
+            self._human_show(None)
         return None
+
+    def view(self, camera: np.ndarray | None = None) -> np.ndarray:
+        """RGB uint8 (VIEW_SIZE[1], VIEW_SIZE[0], 3): left, `camera` (default: the current camera
+        frame) enlarged 8x by nearest neighbour, so each of the agent's pixels stays visible;
+        right, `top_down_map`. The teleop window and both render modes show this image."""
+        w, h = VIEW_SIZE
+        half = w // 2
+        cam = np.asarray(self._observe() if camera is None else camera, np.uint8)[..., :3]
+        k = max(1, min(half // cam.shape[1], h // cam.shape[0]))
+        big = cam.repeat(k, axis=0).repeat(k, axis=1)[:h, :half]
+        out = np.full((h, w, 3), 30, np.uint8)
+        top = (h - big.shape[0]) // 2
+        out[top:top + big.shape[0], :big.shape[1]] = big
+        room = np.asarray(self.top_down_map(half), np.uint8)[:h, :half, :3]
+        out[:room.shape[0], half:half + room.shape[1]] = room
+        return out
+
+    def _human_show(self, camera) -> None:
+        if self._human is None:
+            from reil.envs.human_render import HumanWindow
+
+            self._human = HumanWindow(f"reil {type(self).__name__}", self.metadata["render_fps"])
+        self._human.show(self.view(camera))
 
     def close(self):
         for r in (self._renderer, self._map_renderer):
             if r is not None:
                 r.close()
         self._renderer = self._map_renderer = None
+        if self._human is not None:
+            self._human.close()
+            self._human = None
 
     # ---- helpers --------------------------------------------------------------------------
     def _simulate(self, v: float, omega: float) -> str:
