@@ -2,7 +2,6 @@
 interrupted algorithm continues from its last chunk with `--resume` and ends as if it had not
 stopped: the same runs in results.json, bit for bit on one machine (learning on, so any state
 the checkpoint lost would show)."""
-import argparse
 import json
 
 import pytest
@@ -10,20 +9,18 @@ import pytest
 from reil.bench import cartpole as bench
 from reil.bench import report
 
+from benchtables import table_args, table_runs
+
 # seed 1 succeeds in the first chunk (37 steps) and leaves the batch after it; seed 0 learns on
 # to step 181 (`test_vectorised_learner_equals_single_run_learner_and_finished_runs_stay_frozen`)
 TABLE = ["--seeds", "2", "--algos", "reil", "--budget", "200", "--chunk", "50", "--success-len", "30", "--no-progress"]
 
 
 def _args(out, *extra):
-    p = argparse.ArgumentParser()
-    bench.add_arguments(p)
-    return p.parse_args([*TABLE, "--out", str(out), *extra])
+    return table_args(TABLE, out, *extra)
 
 
-def _runs(out):
-    return [{k: v for k, v in r.items() if k != "wall_time_s"}
-            for r in json.loads((out / report.RESULTS_FILE).read_text())["runs"]]
+_runs = table_runs
 
 
 class Stop(BaseException):

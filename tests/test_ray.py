@@ -2,13 +2,14 @@
 on a local Ray of two workers give the table of one process, bit for bit (learning on, so any
 difference in what a task is given would show); a task that fails costs no other its runs; an
 interrupted Ray table resumes from the checkpoints its tasks sent to the driver."""
-import argparse
 import json
 
 import pytest
 
 from reil.bench import cartpole as bench
 from reil.bench import report
+
+from benchtables import table_args, table_runs
 
 try:
     import ray
@@ -58,14 +59,10 @@ def test_without_ray_the_parallel_options_are_one_line_naming_the_extra(tmp_path
 
 
 def _args(out, *extra):
-    p = argparse.ArgumentParser()
-    bench.add_arguments(p)
-    return p.parse_args([*TABLE, "--out", str(out), *extra])
+    return table_args(TABLE, out, *extra)
 
 
-def _runs(out):
-    return [{k: v for k, v in r.items() if k != "wall_time_s"}
-            for r in json.loads((out / report.RESULTS_FILE).read_text())["runs"]]
+_runs = table_runs
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from reil.errors import UserError, user_errors
+from reil.errors import user_errors
 
 ROBOT_DEFAULTS = {"image_topic": "/camera/image_raw", "cmd_vel_topic": "/cmd_vel", "joy_topic": "/joy",
                   "success_topic": "/reil/success", "ready_topic": "/reil/ready"}

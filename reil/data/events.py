@@ -121,13 +121,7 @@ def keep_steps_upto(logdir: Path, last_step: int) -> None:
         keep = [r for r, ev in zip(records, events) if not ev.HasField("summary") or ev.step <= last_step]
         if clean and len(keep) == len(records):
             continue
-        if not any(Event.FromString(r).HasField("summary") for r in keep):
-            try:
-                p.unlink()
-            except OSError as e:
-                raise write_error(p, e) from None
-            continue
-        atomic_write(p, b"".join(_record(r) for r in keep))
+        _rewrite(p, keep)
     for p in Path(logdir).glob(PREFIX + "*.tmp") if Path(logdir).is_dir() else ():
         p.unlink(missing_ok=True)  # a replacement cut by a kill
 
@@ -148,13 +142,21 @@ def drop_points(logdir: Path, prefix: str, step: int) -> None:
         keep = [r for r, ev in zip(records, events) if not ev.HasField("summary") or ev.step != step]
         if len(keep) == len(records):
             continue
-        if not any(Event.FromString(r).HasField("summary") for r in keep):
-            try:
-                p.unlink()
-            except OSError as e:
-                raise write_error(p, e) from None
-        else:
-            atomic_write(p, b"".join(_record(r) for r in keep))
+        _rewrite(p, keep)
+
+
+def _rewrite(p: Path, keep: list) -> None:
+    """Replace an event file by the records `keep`, atomically; a file left with no summary
+    (only its file-version event) is removed."""
+    from tensorboardX.proto.event_pb2 import Event
+
+    if not any(Event.FromString(r).HasField("summary") for r in keep):
+        try:
+            p.unlink()
+        except OSError as e:
+            raise write_error(p, e) from None
+        return
+    atomic_write(p, b"".join(_record(r) for r in keep))
 
 
 class ScalarWriter:

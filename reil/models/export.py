@@ -325,13 +325,9 @@ class ArrayPolicy:
         return np.asarray(self.meta["action"]["high"], np.float32).reshape(self.action_shape)
 
     def __call__(self, obs) -> np.ndarray:
-        x = np.asarray(obs, np.float32)
-        batched = x.ndim == 2
-        if x.shape[-1:] != (self.obs_dim,) or x.ndim > 2:
-            raise ValueError(f"policy expects observations of shape ({self.obs_dim},) or (N, {self.obs_dim}), "
-                             f"got {x.shape}")
-        a = np.asarray(self._run(x if batched else x[None])[0])
-        return a.reshape((a.shape[0], *self.action_shape)) if batched else a[0].reshape(self.action_shape)
+        from reil.models.policy import call_batched
+
+        return call_batched(obs, self.obs_dim, self.action_shape, lambda x: self._run(x)[0])
 
     def reset(self) -> None:
         pass

@@ -60,6 +60,17 @@ def load_policy(path: str | Path):
 POLICY_META_FIELDS = ("act_dim", "hidden", "activation", "squash", "low", "high")  # what `actor_from_meta` reads
 
 
+def call_batched(obs, obs_dim: int, action_shape: tuple, run) -> np.ndarray:
+    """`policy(obs) -> action` for one observation `(obs_dim,)` or a batch `(N, obs_dim)`, over
+    `run`, a function of a float32 batch; one line naming the shapes for anything else."""
+    x = np.asarray(obs, np.float32)
+    batched = x.ndim == 2
+    if x.shape[-1:] != (obs_dim,) or x.ndim > 2:
+        raise ValueError(f"policy expects observations of shape ({obs_dim},) or (N, {obs_dim}), got {x.shape}")
+    a = np.asarray(run(x if batched else x[None]))
+    return a.reshape((a.shape[0], *action_shape)) if batched else a[0].reshape(action_shape)
+
+
 class Policy:
     """A deterministic acting policy, `policy(obs) -> action`: NumPy in, NumPy out, one
     observation or a batch of them (a leading axis). It also has the loop's `reset`/`act`, so
@@ -84,13 +95,7 @@ class Policy:
         return np.broadcast_to(np.asarray(b, np.float32), (self.actor.act_dim,)).reshape(self.action_shape)
 
     def __call__(self, obs) -> np.ndarray:
-        x = np.asarray(obs, np.float32)
-        batched = x.ndim == 2
-        if x.shape[-1:] != (self.obs_dim,) or x.ndim > 2:
-            raise ValueError(f"policy expects observations of shape ({self.obs_dim},) or (N, {self.obs_dim}), "
-                             f"got {x.shape}")
-        a = np.asarray(self._apply(self.params, x if batched else x[None]))
-        return a.reshape((a.shape[0], *self.action_shape)) if batched else a[0].reshape(self.action_shape)
+        return call_batched(obs, self.obs_dim, self.action_shape, lambda x: self._apply(self.params, x))
 
     def reset(self) -> None:
         pass
