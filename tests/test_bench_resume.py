@@ -98,3 +98,19 @@ def test_a_checkpoint_made_with_other_settings_is_not_continued(tmp_path, monkey
     (path / "reil-s0-1.msgpack").write_bytes(b"not a checkpoint")  # damaged: start over, one line
     assert bench._Checkpoints(path, settings, 50, {"updates_per_step": 0}).load([task]) == ({}, {})
     assert "its checkpoint does not load" in capsys.readouterr().err
+
+
+def test_a_checkpoint_from_before_a_config_field_existed_still_resumes(tmp_path):
+    """A task's checkpoint records its resolved config; one written before a field was added
+    ran with that field's default, so it matches (as results.json does), and a real change does not."""
+    from reil.bench.cartpole import Task, _Checkpoints
+
+    settings = {"budget": 200, "profile": "paper"}
+    store = _Checkpoints(tmp_path, settings, 50, {})
+    task = Task("reil", (0, 1))
+    theirs = store.key(task)
+    assert store._differ(theirs, task) == []
+    older = {**theirs, "config": {k: v for k, v in theirs["config"].items() if k != "ask_cut"}}
+    assert store._differ(older, task) == []
+    changed = {**theirs, "config": {**theirs["config"], "beta": 0.3}}
+    assert store._differ(changed, task) == ["config"]

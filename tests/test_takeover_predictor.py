@@ -70,3 +70,17 @@ def test_the_step_before_an_asked_takeover_is_cut_as_the_paper_cuts():
     _, row, log = env_transition(p, env, a, a, jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32),
                                  lambda obs: jnp.asarray(True))
     assert (float(row.f_demo), float(row.f_demo_next), bool(log.asked)) == (0.0, 1.0, True)  # Omega_int = 1
+
+
+def test_ask_cut_false_hides_the_asked_takeover_from_the_critic_only():
+    """`ask_cut=False`: the row before an asked take-over bootstraps on (`f_demo_next` as the
+    agent's), while who drives is unchanged: the supervisor still drives the next step."""
+    from reil.bench.cartpole import make_protocol
+    from reil.protocols.cartpole import env_transition, fresh_env
+
+    p, _ = make_protocol("reil-ask", 50_000, dict(ask_cut=False))
+    env = jax.tree.map(lambda x: x[0], fresh_env(p, np.zeros((1, 4), np.float32)))
+    a = jnp.zeros(1)
+    env2, row, log = env_transition(p, env, a, a, jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32),
+                                    lambda obs: jnp.asarray(True))
+    assert (float(row.f_demo), float(row.f_demo_next), bool(log.asked), int(env2.f_demo)) == (0.0, 0.0, True, 1)

@@ -136,6 +136,10 @@ class ReILConfig:
     ask_steps: int = 10
     """An asked take-over lasts this many supervisor steps; then the supervisor's own rule
     applies again (hand back inside `D_good`). >= 1."""
+    ask_cut: bool = True
+    """True: the step before an asked take-over is cut and gets `r_int`, as before any take-over
+    (the paper's `Omega_int`). False: it bootstraps on (an asked take-over is no mistake), so the
+    critic does not learn that a take-over follows where the agent asked."""
 
     def __post_init__(self):
         # every value as its field's type (`reil.algorithms.fields`): "false" is False, 2.5 no int

@@ -518,7 +518,12 @@ class _Checkpoints:
     def _differ(self, theirs: dict, task: Task) -> list[str]:
         from reil.supervisors.cartpole import same_expert
 
+        from reil.algorithms.config import ReILConfig
+
         mine = self.key(task)
+        if isinstance(theirs.get("config"), dict):
+            # a checkpoint written before a config field existed ran with that field's default
+            theirs = {**theirs, "config": json.loads(json.dumps(ReILConfig.from_dict(theirs["config"]).to_dict()))}
         return [k for k in mine if not (same_expert if k == "expert" else lambda a, b: a == b)(theirs.get(k), mine[k])]
 
     def sink(self, progress):

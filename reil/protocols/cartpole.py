@@ -179,8 +179,10 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
         limit = truncated & ~terminated
         r_task = jnp.where(limit, jnp.asarray(R_TASK * (1.0 - AUTHORS_ENV_GAMMA), f32), r_task)
         stored_terminal = terminated | limit
+    # `ask_cut=False`: the learner sees an asked take-over's first step as the agent's, so no cut
+    seen_next = jnp.where(asked & ~last, 0, f_demo_next) if not p.config.ask_cut else f_demo_next
     row = Batch(obs=env.obs, action=executed, r_task=r_task, next_obs=next_obs, terminated=stored_terminal.astype(f32),
-                f_demo=f_demo.astype(f32), f_demo_next=f_demo_next.astype(f32))
+                f_demo=f_demo.astype(f32), f_demo_next=seen_next.astype(f32))
 
     agent_run = jnp.where(f_demo == 0, env.agent_run + 1, 0)
     ep_max_run = jnp.maximum(env.ep_max_run, agent_run)
