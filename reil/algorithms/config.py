@@ -245,8 +245,9 @@ VARIANTS: dict[str, dict] = {
     "hg-dagger": dict(critic=False, beta=0.0, sample_from="supervisor"),
     "hg-dagger-pretrained": dict(critic=False, beta=0.0, sample_from="supervisor", **_PRETRAIN),
     "iarl": dict(reward="iarl", use_omega_int=False, beta=0.0),
-    # beyond the paper: the critic proposes a take-over before the mistake (`ask_within`); the
-    # values were chosen on seeds 100-104, not on the table's 0-19 (docs/results/cartpole-ask/)
+    # beyond the paper: the critic proposes a take-over before the mistake (`ask_within`).
+    # Provisional values, to be chosen on seeds 100-104 (never the table's 0-19): with the cut
+    # at asked take-overs (`ask_cut`, the paper's Omega_int) asking fed on itself on seed 100
     "reil-ask": dict(ask_within=10, ask_steps=10),
 }
 ALGORITHMS = tuple(VARIANTS)
