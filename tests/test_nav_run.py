@@ -79,3 +79,6 @@ def test_reil_run_without_a_run_dir_trains_here_on_expert_demonstrations_and_ref
     assert "--run-dir runs that run's agent" in capsys.readouterr().err
     assert main(["train", "nav-oa", "--budget", "5", "--run-dir", str(tmp_path / "x")]) == 2
     assert "CartPole options" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    # the CartPole learner profile is not silently dropped from a navigation run
+    assert main(["train", "nav-oa", "--profile", "authors", "--run-dir", str(tmp_path / "x")]) == 2
+    assert "--profile: CartPole options" in capsys.readouterr().err and not (tmp_path / "x").exists()

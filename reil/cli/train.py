@@ -90,7 +90,7 @@ def _train_nav(args) -> int | None:
         from reil.protocols.nav import NavSettings, parse_tasks, run_online
 
         foreign = [f for f, v in (("--d-good", args.d_good), ("--handback", args.handback), ("--expert", args.expert),
-                                  ("--budget", args.budget)) if v is not None]
+                                  ("--budget", args.budget), ("--profile", args.profile)) if v is not None]
         if foreign:
             raise UserError(f"{', '.join(foreign)}: CartPole options; a navigation run counts --episodes")
         if args.resume:
