@@ -85,6 +85,35 @@ def test_cartpole_figure_is_written_from_a_results_file(tmp_path):
     assert res["summary"]["hg-dagger"]["supervised_iqm_ci95"] == pytest.approx([4.0, 6.0])
 
 
+def _with_events(run, forced, asked, falls, predictor=None):
+    out = {**run, "episode_forced_takeovers": forced, "episode_asked_takeovers": asked, "episode_falls": falls,
+           "forced_takeovers": sum(forced), "asked_takeovers": sum(asked), "falls": sum(falls)}
+    return out if predictor is None else {**out, "predictor": predictor}
+
+
+def test_take_over_counts_give_their_table_tests_predictor_scores_and_figure(tmp_path):
+    runs = _cartpole_runs()
+    runs = [_with_events(r, [1] * r["episodes"], [0] * r["episodes"], [0] * r["episodes"]) for r in runs]
+    # reil seed 0 also scores the predictor: 3 bins of [tp, fp, fn, tn] (early, middle, late)
+    runs[0] = _with_events(runs[0], [2, 1, 0], [1, 0, 0], [1, 0, 0],
+                           predictor={"10": [[1, 1, 0, 8], [3, 1, 1, 5], [0, 0, 2, 8]]})
+    # the cumulative count at environment steps: episodes end at 12, 52, 3052
+    np.testing.assert_array_equal(report.cumulative_at(runs[0], "episode_forced_takeovers",
+                                                       np.array([0, 12, 51, 52, 5000])), [0, 2, 2, 3, 3])
+    report.write_all(tmp_path, runs, {"budget": 50000})
+    res = json.loads((tmp_path / report.RESULTS_FILE).read_text())
+    assert res["events"]["reil"]["forced_takeovers_mean"] == pytest.approx((3 + 4 + 2) / 3)
+    assert res["events"]["hg-dagger"]["forced_takeovers_mean"] == pytest.approx(2.5)  # successful runs only
+    pr = res["predictor"]["reil"]["10"]
+    assert pr["early"] == {"precision": 0.5, "recall": 1.0, "positives": 1, "steps": 10}
+    assert pr["late"]["precision"] is None and pr["late"]["recall"] == 0.0
+    assert pr["all"]["precision"] == pytest.approx(4 / 6) and pr["all"]["recall"] == pytest.approx(4 / 7)
+    assert "hg-dagger" not in res["predictor"] and res["welch_tests_forced"][0]["n_b"] == 2
+    assert (tmp_path / report.MISTAKES_FIGURE_FILE).read_bytes()[:8] == PNG
+    table = (tmp_path / report.TABLE_FILE).read_text()
+    assert "| ReIL | 10 | 0.50 / 1.00 |" in table and "forced take-overs" in table
+
+
 def _nav_episode(i, length, supervised, success):
     return {"episode": i, "task": "th", "episode_length": float(length), "supervised_steps": float(supervised),
             "success": success, "failure": None if success else "timeout", "action_error": 0.3,

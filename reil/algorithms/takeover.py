@@ -25,7 +25,13 @@ def steps_to_takeover(q, gamma: float, r_step: float = 1.0):
     return jnp.where(x <= 0.0, jnp.inf, jnp.where(q <= 0.0, 0.0, k))
 
 
+def value_threshold(gamma: float, within: int, r_step: float = 1.0) -> float:
+    """The value of driving exactly `within` steps before a correction: `r (1 - gamma^within) /
+    (1 - gamma)`; `steps_to_takeover(q) <= within` exactly where `q` is at or below it."""
+    return r_step * (1.0 - gamma ** within) / (1.0 - gamma)
+
+
 def takeover_near(q, gamma: float, within: int, r_step: float = 1.0):
     """Whether a take-over is predicted within `within` steps: `k <= within`, i.e.
-    `Q <= r (1 - gamma^within) / (1 - gamma)` (no logarithm on the hot path)."""
-    return q <= r_step * (1.0 - gamma ** within) / (1.0 - gamma)
+    `Q <= value_threshold(gamma, within)` (no logarithm on the hot path). NumPy or JAX."""
+    return q <= value_threshold(gamma, within, r_step)

@@ -154,7 +154,10 @@ def run_algo(algo: str, seeds, budget: int, *, chunk: int = 500, overrides: dict
         assert len(e["lengths"]) == episodes and e["success"] == bool(final["success"][i])
         runs.append({"algo": algo, "seed": s, "success": bool(final["success"][i]), "supervised_steps": sup,
                      "env_steps": env_steps, "episodes": episodes, "wall_time_s": round(book.c["finish_s"][i], 3),
-                     "episode_lengths": e["lengths"], "episode_supervised_steps": e["supervised"]})
+                     "episode_lengths": e["lengths"], "episode_supervised_steps": e["supervised"],
+                     **_events(e["events"])})
+        if e.get("predictor") is not None:
+            runs[-1]["predictor"] = e["predictor"]
     c = book.c
     out = {"algo": algo, "runs": runs, "setup_s": round(res["setup_s"], 3), "compile_s": round(res["compile_s"], 3),
            # an interrupted call's time up to its last checkpoint counts as run time
@@ -184,14 +187,25 @@ class TaskBook:
 
     def __init__(self, p, seeds: list[int], chunk: int, key: dict | None = None):
         from reil.metrics.episode import cartpole_success
+        from reil.metrics.takeover import episode_counts
 
         self.p, self.seeds, self.chunk, self.success = p, seeds, chunk, cartpole_success
+        self.episode_counts = episode_counts
         n = len(seeds)
         self.c = {"key": key, "chunks": 0, "batch": list(range(n)), "earlier_s": 0.0, "batch_sizes": [],
-                  "episodes": [{"lengths": [], "supervised": [], "partial": [], "success": False} for _ in range(n)],
+                  "episodes": [{"lengths": [], "supervised": [], "partial": [], "success": False, **self._events()}
+                               for _ in range(n)],
                   "final": [None] * n, "finish_s": [None] * n}
         self.resumed_at = 0
         self.elapsed = 0.0
+
+    def _events(self) -> dict:
+        """A run's take-overs, asked take-overs and falls, and, with a critic, the take-over
+        predictor's confusion counts (`reil.metrics.takeover`) with the current episode's values."""
+        e = {"events": [], "partial_events": [0, 0]}  # per episode [take-overs, asked, fell]; the current one's
+        if self.p.config.critic:
+            e.update(predictor={}, partial_value=[])
+        return e
 
     @property
     def batch(self) -> list[int]:
@@ -205,6 +219,9 @@ class TaskBook:
 
         counters, leaves = unpack(data)
         c = {**json.loads(counters), "key": self.c["key"]}
+        for e in c["episodes"]:  # a checkpoint from before these counts existed: unknown, not zero
+            for k in self._events():
+                e.setdefault(k, None)
         # the structure, shapes and dtypes of the batch's state, traced, not computed (no compilation)
         template = jax.eval_shape(lambda: init_runs(self.p, [self.seeds[b] for b in c["batch"]]))
         state = unpack_state(leaves, template)
@@ -219,10 +236,24 @@ class TaskBook:
         done = np.asarray(ch.run.env.done)
         for j, pos in enumerate(positions):
             e = c["episodes"][pos]
+            counted = e["events"] is not None  # None: resumed from a checkpoint without them
             for t in np.flatnonzero(log.active[:, j]):
-                e["partial"].append(int(log.f_demo[t, j]))
+                f_t = int(log.f_demo[t, j])
+                if counted:
+                    e["partial_events"][0] += bool(f_t and e["partial"] and not e["partial"][-1])
+                    e["partial_events"][1] += bool(log.asked[t, j])
+                    if "predictor" in e:
+                        e["partial_value"].append(float(log.value[t, j]))
+                e["partial"].append(f_t)
                 if log.last[t, j]:
                     f = np.asarray(e["partial"], np.int64)
+                    if counted:
+                        e["events"].append(e["partial_events"] + [int(log.terminated[t, j])])
+                        e["partial_events"] = [0, 0]
+                    if counted and "predictor" in e:
+                        self.episode_counts(e["partial_value"], f, bool(log.terminated[t, j]), p.config.gamma,
+                                       p.config.pretrain_demo_steps + sum(e["lengths"]), into=e["predictor"])
+                        e["partial_value"] = []
                     e["lengths"].append(int(f.size))
                     e["supervised"].append(int(f.sum()))
                     e["success"] = e["success"] or bool(self.success(f, p.success_len, p.config.success_rule))
@@ -249,6 +280,20 @@ class TaskBook:
         final = self.c["final"]
         assert all(f is not None for f in final), "run_seeds returned before every run was over"
         return {k: np.asarray([f[k] for f in final]) for k in final[0] if np.ndim(final[0][k]) == 0}
+
+
+def _events(events: list | None) -> dict:
+    """A run's take-overs: forced (the state left D_good: the agent's mistakes) and asked
+    (reil-ask), and its falls, in all and per episode (None: not recorded, a run resumed from a
+    checkpoint written before they were)."""
+    if events is None:
+        return dict.fromkeys(("forced_takeovers", "asked_takeovers", "falls", "episode_forced_takeovers",
+                              "episode_asked_takeovers", "episode_falls"))
+    ev = np.asarray(events, np.int64).reshape(-1, 3)
+    forced, asked, fell = ev[:, 0] - ev[:, 1], ev[:, 1], ev[:, 2]
+    return {"forced_takeovers": int(forced.sum()), "asked_takeovers": int(asked.sum()), "falls": int(fell.sum()),
+            "episode_forced_takeovers": forced.tolist(), "episode_asked_takeovers": asked.tolist(),
+            "episode_falls": fell.tolist()}
 
 
 def pack(counters: str, state) -> bytes:

@@ -33,7 +33,7 @@ PAPER = {
     "hg-dagger": (251.6, 45.144, 20, 20),
     "iarl": (411.27, 267.731, 16, 20),
 }
-LABELS = {"reil": "ReIL", "reil-only-rl": "ReIL (Only RL)", "reil-only-bc": "ReIL (Only BC)",
+LABELS = {"reil": "ReIL", "reil-ask": "ReIL-ask", "reil-only-rl": "ReIL (Only RL)", "reil-only-bc": "ReIL (Only BC)",
           "hg-dagger": "HG-DAgger", "iarl": "IARL"}
 
 
@@ -114,17 +114,92 @@ def summary(runs: list[dict]) -> dict:
     return out
 
 
-def welch_tests(runs: list[dict]) -> list[dict]:
-    """Welch's t-test (unequal variances) between every pair of algorithms on the supervised
-    steps of their successful runs; `None` where a side has fewer than two successes."""
+def welch_tests(runs: list[dict], key: str = "supervised_steps") -> list[dict]:
+    """Welch's t-test (unequal variances) between every pair of algorithms on `key` of their
+    successful runs; `None` where a side has fewer than two successes."""
     from reil.metrics.stats import welch_t_test
 
     algos = _algos(runs)
-    sup = {a: [r["supervised_steps"] for r in runs if r["algo"] == a and r["success"]] for a in algos}
+    sup = {a: [r[key] for r in runs if r["algo"] == a and r["success"]] for a in algos}
     out = []
     for a, b in itertools.combinations(algos, 2):
         out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), **welch_t_test(sup[a], sup[b])})
     return out
+
+
+EVENTS = ("forced_takeovers", "asked_takeovers", "falls")  # per run, from `reil bench cartpole` (TaskBook)
+
+
+def has_events(runs: list[dict]) -> bool:
+    return bool(runs) and all(r.get("forced_takeovers") is not None for r in runs)
+
+
+def events_summary(runs: list[dict]) -> dict:
+    """Per algorithm: mean and std (ddof=1) of forced take-overs (the agent's mistakes), asked
+    take-overs and falls over its successful runs."""
+    out = {}
+    for a in _algos(runs):
+        ok = [r for r in runs if r["algo"] == a and r["success"]]
+        out[a] = {}
+        for k in EVENTS:
+            m, sd = _mean_std([r[k] for r in ok])
+            out[a][f"{k}_mean"], out[a][f"{k}_std"] = _round(m), _round(sd)
+    return out
+
+
+PHASES = ("early", "middle", "late")
+
+
+def predictor_summary(runs: list[dict]) -> dict:
+    """Per algorithm with a critic and per K: the take-over predictor's precision and recall
+    (`reil.metrics.takeover`) over all its runs, in each run's first, middle and last third of
+    1000-step bins (`PHASES`) and over the whole run."""
+    from reil.metrics.takeover import precision_recall
+
+    out = {}
+    for a in _algos(runs):
+        rs = [r for r in runs if r["algo"] == a and r.get("predictor")]
+        if not rs:
+            continue
+        out[a] = {}
+        for k in rs[0]["predictor"]:
+            parts = {ph: [] for ph in PHASES}
+            for r in rs:
+                rows = r["predictor"][k]
+                for ph, idx in zip(PHASES, np.array_split(np.arange(len(rows)), 3)):
+                    parts[ph] += [rows[i] for i in idx]
+            out[a][k] = {ph: precision_recall(parts[ph] or [[0, 0, 0, 0]]) for ph in PHASES}
+            out[a][k]["all"] = precision_recall([row for r in rs for row in r["predictor"][k]])
+    return out
+
+
+def _events_md(runs: list[dict]) -> list[str]:
+    ev = events_summary(runs)
+    lines = ["Take-overs and falls (mean (std) over successful runs): *forced*, the state left `D_good` (the agent's "
+             "mistakes); *asked*, the agent asked before it (reil-ask); *falls*, the pole fell or the cart left the "
+             "track (the supervisor could not recover).", "",
+             "| algorithm | forced take-overs | asked take-overs | falls |", "|---|---|---|---|"]
+    for a, v in ev.items():
+        lines.append(f"| {LABELS.get(a, a)} | " + " | ".join(_fmt_ms(v[f'{k}_mean'], v[f'{k}_std']) for k in EVENTS)
+                     + " |")
+    lines += ["", "Welch t-tests on forced take-overs of successful runs:", "",
+              "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
+    for t in welch_tests(runs, "forced_takeovers"):
+        lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
+                     f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    pred = predictor_summary(runs)
+    if pred:
+        lines += ["", "The critic's take-over predictor (`reil.algorithms.takeover`): precision / recall of \"a "
+                  "take-over or fall within K steps\" at every agent step, against what happened next in the same "
+                  "episode, in each run's first, middle and last third:", "",
+                  "| algorithm | K | early | middle | late | whole run (positives / agent steps) |",
+                  "|---|---|---|---|---|---|"]
+        pr = lambda d: f"{_fmt(d['precision'], 2)} / {_fmt(d['recall'], 2)}"  # noqa: E731
+        for a, per_k in pred.items():
+            for k, v in per_k.items():
+                lines.append(f"| {LABELS.get(a, a)} | {k} | {pr(v['early'])} | {pr(v['middle'])} | {pr(v['late'])} "
+                             f"| {pr(v['all'])} ({v['all']['positives']} / {v['all']['steps']}) |")
+    return lines + [""]
 
 
 def _protocol_note(meta: dict) -> list[str]:
@@ -180,11 +255,17 @@ def table_md(runs: list[dict], meta: dict) -> str:
               "IQM: interquartile mean of the supervised steps of successful runs (`scipy.stats.trim_mean(x, 0.25)`), "
               f"{IQM_CONFIDENCE:.0%} percentile bootstrap confidence interval (`scipy.stats.bootstrap`, "
               f"{IQM_RESAMPLES:,} resamples, seed {IQM_SEED}).", ""]
+    if has_events(runs):
+        lines += _events_md(runs)
     lines += ["Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
               "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
     for t in tests:
         lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
                      f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    if has_events(runs):
+        lines += ["", f"Figure `{MISTAKES_FIGURE_FILE}`: cumulative forced take-overs and supervised steps against "
+                  "environment steps, median over each algorithm's runs with the interquartile band (a run that has "
+                  "ended keeps its totals)."]
     lines += ["", f"Figure: `{FIGURE_FILE}`. Left: episode length against cumulative supervised steps, median over "
               "the seeds of each algorithm with the interquartile band (a run that has ended keeps its last episode "
               "length), a marker where each run succeeds, the paper's mean as a dashed line. Right: supervised steps "
@@ -208,16 +289,56 @@ def plot(path: Path, runs: list[dict]) -> None:
     cartpole_figure(path, runs)
 
 
+MISTAKES_FIGURE_FILE = "mistakes.png"
+
+
+def cumulative_at(run: dict, key: str, grid: np.ndarray) -> np.ndarray:
+    """The run's per-episode `key` summed over the episodes that ended at or before each
+    environment step in `grid`; a run that has ended keeps its total."""
+    x = np.cumsum(np.asarray(run["episode_lengths"], float))
+    y = np.concatenate([[0.0], np.cumsum(np.asarray(run[key], float))])
+    return y[np.searchsorted(x, grid, side="right")]
+
+
+def mistakes_figure(path: Path, runs: list[dict]) -> None:
+    """Forced take-overs (the agent's mistakes) and supervised steps against environment steps:
+    median over each algorithm's runs with the interquartile band."""
+    plt = _pyplot()
+    algos, top = _algos(runs), max(sum(r["episode_lengths"]) for r in runs)
+    grid = np.linspace(0, top, 400)
+    colours = _colours(algos)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    for ax, key, label in zip(axes, ("episode_forced_takeovers", "episode_supervised_steps"),
+                              ("forced take-overs (mistakes), cumulative", "supervised steps, cumulative")):
+        for a in algos:
+            ys = np.stack([cumulative_at(r, key, grid) for r in runs if r["algo"] == a])
+            lo, mid, hi = np.percentile(ys, [25, 50, 75], axis=0)
+            ax.plot(grid, mid, color=colours[a], label=f"{LABELS.get(a, a)} (median, n={len(ys)})")
+            ax.fill_between(grid, lo, hi, color=colours[a], alpha=0.2, linewidth=0)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle("Mistakes and supervision against environment steps (interquartile bands)")
+    _save(fig, path)
+
+
 def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
-    """Write the three files; returns their paths."""
+    """Write the three files (four with the take-over counts); returns their paths."""
     out = Path(out)
     results = {"meta": meta, "summary": summary(runs), "welch_tests": welch_tests(runs), "runs": runs}
+    if has_events(runs):  # the take-over counts and the predictor's scores (issue #28's columns)
+        results.update(events=events_summary(runs), welch_tests_forced=welch_tests(runs, "forced_takeovers"),
+                       predictor=predictor_summary(runs))
     paths = [out / RESULTS_FILE, out / TABLE_FILE, out / FIGURE_FILE]
     # atomic: the files are rewritten after every algorithm of a multi-hour table, and a crash
     # during a rewrite must not take the finished algorithms with it
     atomic_write(paths[0], json.dumps(results, indent=1).encode())
     atomic_write(paths[1], table_md(runs, meta).encode())
     plot(paths[2], runs)
+    if has_events(runs):
+        paths.append(out / MISTAKES_FIGURE_FILE)
+        mistakes_figure(paths[-1], runs)
     return [str(p) for p in paths]
 
 
