@@ -214,15 +214,17 @@ def test_the_learner_first_updates_within_the_first_episode_and_its_status_alway
     window = TeleopWindow(human, cartpole_scene, SMALL_SIZE)
     env = PacedEnv(gym.make("reil/ContinuousCartPole-v0"), window, 50.0)
     session = Session(env, human, run_dir=rd, train_mode="background", max_steps=100)
-    statuses, updates = [], []
+    statuses, updates, predictions = [], [], []
 
     def on_step(s):
         statuses.append(session.learner_status())
         updates.append(session.trainer.updates_done)
+        predictions.append(session.prediction)
 
     try:
         seconds = session.prepare()
-        assert len(seconds) == 2  # the acting step and the update, compiled before the episode
+        assert len(seconds) == 2  # the acting step (and the take-over prediction) and the update, compiled before
+        start = session.trainer.state  # what the episode acts with: the learner before any update
         r = session.run_one(on_step)
     finally:
         session.close()
@@ -238,6 +240,9 @@ def test_the_learner_first_updates_within_the_first_episode_and_its_status_alway
     assert [int(s.split("(")[1].split()[0]) for s in waiting] == list(range(1, batch))
     assert not any(s.startswith("compiling") for s in statuses)  # compiled before the episode
     assert statuses[-1].split(":")[0] in ("training", "behind", "idle")
+    # the prediction reads the snapshot's critic, taken with its actor, while the learner trains on
+    np.testing.assert_allclose(predictions, _recompute(session.online.learner, [start] * len(r.steps),
+                                                       [s.obs for s in r.steps]), rtol=1e-4)
 
 
 @pytest.mark.parametrize("size", [DEFAULT_SIZE, SMALL_SIZE])
@@ -342,3 +347,169 @@ def test_teleop_command_records_a_video_of_the_session_with_every_frame(tmp_path
     reader.close()
     assert frames >= 10 and len(got) == frames
     assert got[0].shape == (300, 640, 3)
+
+
+# --------------------------------------------------------------------------- the critic's take-over prediction
+ASK_COLOR = (235, 90, 220)
+
+
+def _hud_texts(window, bounds=None):
+    return [t for r, t, b in window.text_rects if bounds is None or b == bounds]
+
+
+@pytest.mark.parametrize("size", [DEFAULT_SIZE, SMALL_SIZE])
+def test_the_take_over_prompt_shows_only_while_the_agent_drives_and_a_take_over_is_near(size):
+    from reil.teleop.window import takeover_risk
+
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, size, ask_within=10, ask_sound=True)
+    window.show(np.array([0.3, 0.0, 0.1, 0.0], np.float32), gym.make("reil/ContinuousCartPole-v0"))
+    scene = pygame.Rect(0, 0, *window.scene_size)
+    held = human.devices[0]._held
+    k = {"v": 3.2}
+    window.takeover = lambda: k["v"]
+    try:
+        # (prediction, the person drives) -> (prompt, the gauge's words)
+        cases = [(3.2, False, True, "take-over in ~3 steps"), (3.2, True, False, "take-over in ~3 steps"),
+                 (10.0, False, True, "take-over in ~10 steps"), (47.0, False, False, "take-over in ~47 steps"),
+                 (float("inf"), False, False, "no take-over predicted"), (0.2, False, True, "take-over now"),
+                 (None, False, False, "take-over prediction: none yet")]
+        for value, driving, prompt, words in cases:
+            k["v"] = value
+            (held.add if driving else held.discard)(pygame.K_SPACE)
+            window.frame()
+            for rect, text, bounds in window.text_rects:
+                assert bounds.contains(rect), f"{text!r} at {rect} leaves {bounds} ({size})"
+            assert words in _hud_texts(window, scene), (value, _hud_texts(window, scene))  # along the scene's foot
+            on_scene = [t for t in _hud_texts(window, scene) if t.startswith("TAKE OVER?")]
+            assert window.asking == prompt and bool(on_scene) == prompt, (value, driving)
+            img = window.grab()
+            banner = tuple(img[10, 4])  # the banner's left edge, over the scene's top
+            assert (banner == ASK_COLOR) == prompt, (value, driving, banner)
+        # the prompt came on three times (off in between); the beep tried each time, never raised
+        assert window.asks == 3
+        assert window.beep.played == 3 or window.beep.failed
+        assert takeover_risk(10.0, 10) == pytest.approx(0.5, rel=1e-9) and takeover_risk(float("inf"), 10) == 0.0
+        # a learner without a critic: the gauge says so, and nothing asks
+        window.takeover, window.takeover_off = None, "no critic"
+        window.frame()
+        assert "take-over prediction: no critic" in _hud_texts(window, scene) and not window.asking
+    finally:
+        window.close()
+
+
+def _lift_critic(state, q0: float):
+    """The critics' output bias raised by `q0`: a critic that values every state at about `q0`
+    (an untrained one predicts a take-over now everywhere, which tests nothing)."""
+    import jax
+
+    def lift(path, x):
+        last = "bias" in str(path[-1]) and x.shape[-1] == 1
+        return x + q0 if last else x
+    return state._replace(critic=jax.tree_util.tree_map_with_path(lift, state.critic))
+
+
+def _recompute(learner, states, obs):
+    import jax.numpy as jnp
+
+    from reil.algorithms.takeover import steps_to_takeover
+
+    return np.array([float(steps_to_takeover(learner.value(st, jnp.asarray(o, jnp.float32)[None])[0], learner.config.gamma))
+                     for st, o in zip(states, obs)])
+
+
+def _read_predictions(ds):
+    import minari
+
+    return [ep.infos["predicted_steps_to_takeover"] for ep in minari.MinariDataset(ds.loc.data_path)]
+
+
+def test_a_critic_learners_teleop_session_shows_and_records_its_prediction_at_every_step(tmp_path):
+    from reil.cli.teleop import run_window_session
+    from reil.interaction.train import new_run
+
+    rd = new_run("cartpole", "reil", 0, tmp_path / "run", {"buffer_capacity": 2000})
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, SMALL_SIZE, max_fps=1000.0, ask_within=100)
+    pygame.event.clear()
+    inner = gym.make("reil/ContinuousCartPole-v0")
+    ds = DatasetWriter.open(tmp_path / "ds", inner, "cartpole")
+    env = PacedEnv(inner, window, 50.0, FAST)
+    session = Session(env, human, run_dir=rd, dataset=ds, train_mode="none", max_steps=12)
+    session.online.state = _lift_critic(session.online.state, 50.0)  # k = ln(1 - 0.5) / ln(0.99) ~ 69 steps
+    gauges = []
+    try:
+        assert session.predicts and session.prepare() == []  # "none": nothing to compile ahead
+        run_window_session(session, window, episodes=1, prepare=False,
+                           on_step=lambda s: gauges.append([t for t in _hud_texts(window) if "take-over" in t]))
+    finally:
+        session.close()
+        window.close()
+    (pred,) = _read_predictions(ds)
+    obs = load_transitions(tmp_path / "ds").obs
+    assert pred.dtype == np.float32 and pred.shape == (len(obs) + 1,) and np.isnan(pred[-1])
+    want = _recompute(session.online.learner, [session.online.state] * len(obs), obs)
+    assert np.all((want > 40) & (want < 120)), want
+    np.testing.assert_allclose(pred[:-1], want, rtol=1e-4)
+    assert window.asks >= 1  # agent-driven, a take-over within 100 steps predicted: it asked
+    assert any(any(t.startswith("take-over in ~") for t in g) for g in gauges), gauges
+
+
+def test_the_recording_session_records_the_prediction_of_the_parameters_that_acted(tmp_path):
+    """`reil record`'s session: no window, a simulated supervisor, U/S updates every step - each
+    step's prediction is the critic's of the learner state that chose its action."""
+    from reil.interaction.train import new_run
+
+    rd = new_run("cartpole", "reil", 0, tmp_path / "run", {"updates_per_step": 1, "buffer_capacity": 2000,
+                                                          "batch_size": 8})
+    sup = reil.Supervisor.from_functions(lambda o: np.clip([2.0 * o[2] + 0.5 * o[3]], -1, 1),
+                                         takes_over=lambda o: abs(o[2]) > 0.05)
+    env = gym.make("reil/ContinuousCartPole-v0")
+    ds = DatasetWriter.open(tmp_path / "ds", env, "cartpole")
+    session = Session(env, sup, run_dir=rd, dataset=ds, train_mode="step", max_steps=20)
+    session.online.state = _lift_critic(session.online.state, 50.0)
+    states = [session.online.state]  # the state the next act reads (after the step's updates)
+    try:
+        r = session.run_one(lambda s: states.append(session.online.state))
+    finally:
+        session.close()
+    (pred,) = _read_predictions(ds)
+    obs = np.stack([s.obs for s in r.steps])
+    assert np.isnan(pred[-1]) and not np.isnan(pred[:-1]).any()
+    np.testing.assert_allclose(pred[:-1], _recompute(session.online.learner, states[:-1], obs), rtol=1e-4)
+    assert len({float(p) for p in pred[8:-1]}) > 1  # the critic moved with the updates: not one value
+
+
+def test_a_learner_without_a_critic_records_no_prediction_and_its_gauge_says_so(tmp_path):
+    from reil.cli.teleop import run_window_session
+    from reil.interaction.train import new_run
+
+    rd = new_run("cartpole", "hg-dagger", 0, tmp_path / "run", {"buffer_capacity": 2000})
+    human = HumanSupervisor([KeyboardTeleop(CARTPOLE_CONTROLS)])
+    window = TeleopWindow(human, cartpole_scene, SMALL_SIZE, max_fps=1000.0, ask_within=10**6)
+    pygame.event.clear()
+    inner = gym.make("reil/ContinuousCartPole-v0")
+    ds = DatasetWriter.open(tmp_path / "ds", inner, "cartpole")
+    session = Session(PacedEnv(inner, window, 50.0, FAST), human, run_dir=rd, dataset=ds, train_mode="none",
+                      max_steps=6)
+    try:
+        run_window_session(session, window, episodes=2, prepare=False)
+        assert not session.predicts and session.prediction is None and session.prediction_off == "no critic"
+        assert "take-over prediction: no critic" in _hud_texts(window)
+    finally:
+        session.close()
+        window.close()
+    preds = _read_predictions(ds)
+    assert len(preds) == 2 and all(p.shape == (7,) and np.isnan(p).all() for p in preds)  # the same schema
+    assert window.asks == 0
+
+
+def test_teleop_refuses_an_ask_within_below_one_in_one_line(tmp_path, capsys):
+    from reil.cli.main import main
+
+    for bad in ("0", "-3"):
+        assert main(["teleop", "cartpole", "--ask-within", bad, "--run-dir", str(tmp_path / "run"),
+                     "--dataset", str(tmp_path / "ds")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--ask-within must be >= 1" in err[0] and bad in err[0]
+    assert list(tmp_path.iterdir()) == []

@@ -10,6 +10,10 @@ up and compiled, so that it trains from the first episode on; the HUD then says 
 `--record-video PATH` saves what the window shows (MP4 or GIF), S saves a screenshot, and
 `--supervisor simulated` lets the task's simulated supervisor drive instead of you.
 
+With a critic (ReIL and its variants with one), the HUD shows the critic's take-over prediction
+as a risk gauge, and "TAKE OVER?" over the scene while the agent drives and a take-over is
+predicted within `--ask-within` steps (`--ask-sound`: with a beep); you still decide.
+
 Navigation learns with the sequence learner between episodes (`reil.teleop.nav`): the window
 keeps drawing while it trains; the sizes below default to small CPU ones (`--preset cpu`,
 `reil.protocols.nav.PRESETS`; `--set` takes any other navigation setting) and are fixed by the
@@ -55,6 +59,10 @@ def add_parser(sub) -> None:
                    help="save what the window shows: .mp4 (.mkv, .mov, .webm) through ffmpeg, or .gif (short clips)")
     p.add_argument("--fps", type=float, default=60.0, help="the window's frame rate (and the video's)")
     p.add_argument("--window", default="900x400", metavar="WxH", help="window size in pixels (scene and HUD)")
+    p.add_argument("--ask-within", type=int, default=None, metavar="K",
+                   help="show \"TAKE OVER?\" while the agent drives and the critic predicts a take-over within K "
+                        "steps (default: the run config's ask_within if > 0, else 10)")
+    p.add_argument("--ask-sound", action="store_true", help="beep when the take-over prompt appears")
     add_nav_learner_args(p)
     p.set_defaults(handler=run)
 
@@ -100,6 +108,8 @@ def run(args) -> int:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
     if not 1.0 <= args.fps <= 240.0:
         raise UserError(f"--fps must be in [1, 240], got {args.fps}")
+    if args.ask_within is not None and args.ask_within < 1:
+        raise UserError(f"--ask-within must be >= 1, got {args.ask_within}")
     size = parse_window_size(args.window)
     if args.record_video is not None:
         video = Path(args.record_video)
@@ -146,7 +156,8 @@ def run(args) -> int:
             print(f"run directory: {rd.path}{' (resumed)' if resumed else ''}")
             mode = args.train
         window = W.TeleopWindow(human, scene, size, title=f"reil teleop {task_name}", max_fps=args.fps,
-                                record_video=args.record_video)
+                                record_video=args.record_video, ask_within=ask_within(args, rd),
+                                ask_sound=args.ask_sound)
         window.frame()  # the window shows at once; the learner is set up behind `prepare`'s screen
         env = W.PacedEnv(inner, window, hz, args.speed, start_delay_s=1.0)
         box: dict = {}
@@ -178,6 +189,17 @@ def run(args) -> int:
     return 0
 
 
+def ask_within(args, rd) -> int:
+    """`--ask-within`, else the run config's `ask_within` where it asks, else the window's default."""
+    from reil.teleop.window import DEFAULT_ASK_WITHIN
+
+    if args.ask_within is not None:
+        return args.ask_within
+    config = rd.run.get("config") if rd is not None else None
+    run_k = int(config.get("ask_within") or 0) if isinstance(config, dict) else 0
+    return run_k if run_k > 0 else DEFAULT_ASK_WITHIN
+
+
 def parse_window_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -205,6 +227,8 @@ def run_window_session(session, window, episodes: int | None = None, on_step=Non
     (`Session.preparation`) behind the window's "preparing the learner" screen."""
     window.hud["rates"] = session.rates
     window.learner_status = session.learner_status
+    window.takeover = (lambda: session.prediction) if session.predicts else None
+    window.takeover_off = session.prediction_off or ""
     if prepare:
         window.prepare(session.preparation())
     done = 0

@@ -330,18 +330,23 @@ class DatasetWriter:
 
     # ----------------------------------------------------------------- appending
     def append_episode(self, steps: Sequence, seed: int | None = None, *, truncate_last: bool = True,
-                       source: Source | None = None) -> int:
+                       source: Source | None = None, infos: dict | None = None) -> int:
         """Write one episode (the `Step`s of `reil.interaction.loop`); returns its index.
 
         An episode whose last step is neither terminated nor truncated was cut (stopped by the
         person, by a step limit such as `--max-steps`, by a robot's operator): it is stored as
         truncated at its last step, as Minari's episodes end (`truncate_last=False` keeps the
         flags as given). `source`: its provenance (default: `begin_source`'s, else an unknown
-        supervisor)."""
+        supervisor). `infos`: more step infos beside `INFO_FIELDS`, name -> array of T+1 rows
+        (a session's own, e.g. `predicted_steps_to_takeover`: its caller writes them in every episode)."""
         import h5py
 
         if not steps:
             raise ValueError("an episode needs at least one step")
+        extra = {k: np.asarray(v) for k, v in (infos or {}).items()}
+        for k, v in extra.items():
+            if k in INFO_FIELDS or v.ndim == 0 or v.shape[0] != len(steps) + 1:
+                raise ValueError(f"info {k!r}: a field beside {', '.join(INFO_FIELDS)} with {len(steps) + 1} rows")
         source = source or self.source or self.begin_source(None, algorithm=None, seed=None)
         ep = episode_arrays(steps, self.action_space.shape)
         if truncate_last and not (ep["terminations"][-1] or ep["truncations"][-1]):
@@ -359,9 +364,11 @@ class DatasetWriter:
                 g.attrs["source"] = src
                 for k in ("observations", "actions", "rewards", "terminations", "truncations"):
                     g.create_dataset(k, data=ep[k])
-                infos = g.create_group("infos")
+                group = g.create_group("infos")
                 for k in INFO_FIELDS:
-                    infos.create_dataset(k, data=ep["infos"][k])
+                    group.create_dataset(k, data=ep["infos"][k])
+                for k, v in extra.items():
+                    group.create_dataset(k, data=v)
         self.meta["total_episodes"] = idx + 1
         self.meta["total_steps"] = int(self.meta["total_steps"]) + len(steps)
         self.meta["dataset_size"] = round(self.main_file.stat().st_size / 1e6, 3)

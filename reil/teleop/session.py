@@ -15,27 +15,56 @@ episode). A kill between the two leaves the episode in the dataset but not in th
 resume removes it from the dataset (`RunDir.reconcile`) and records it again, so the dataset
 holds each of the run's episodes once. An episode cut by `max_steps` (or stopped by the person)
 is stored as truncated at its last step.
+
+The take-over prediction (`reil.algorithms.takeover`): with a critic (`config.critic`), the acting
+policy reads `steps_to_takeover(Q(s, pi(s)))` at every observation it acts on, from the parameters
+it acts with (one compiled call per step, compiled with the acting step in `preparation`): the
+window's risk gauge and "take over?" prompt, and the dataset's `predicted_steps_to_takeover` info
+(`PREDICTION_INFO`; NaN where none is computed: no critic, no learner, the navigation learner).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
 from reil.algorithms.config import ReILConfig
+from reil.algorithms.takeover import steps_to_takeover
 from reil.data.buffer import buffer_add
 from reil.data.dataset import DatasetWriter
 from reil.data.rundir import RunDir
 from reil.interaction.loop import Step, ZeroAgent, run_episode
-from reil.interaction.online import OnlineLearner, step_to_row
+from reil.interaction.online import LearnerPolicy, OnlineLearner, step_to_row
 from reil.interaction.seeding import StepNoise, episode_seed
 from reil.teleop.trainer import BackgroundTrainer, copy_memory
 from reil.teleop.window import TeleopQuit
 
 TRAIN_MODES = ("step", "background", "none")
+PREDICTION_INFO = "predicted_steps_to_takeover"
 _store = jax.jit(buffer_add, donate_argnums=0)
+
+
+class _Networks(NamedTuple):
+    """What `Learner.value` reads of a `LearnerState`: the actor and the critics."""
+    actor: dict
+    critic: dict
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _steps_to_takeover(learner, actor, critic, obs):
+    return steps_to_takeover(learner.value(_Networks(actor, critic), obs[None])[0], learner.config.gamma)
+
+
+def predict_takeover(learner, actor, critic, obs) -> float | None:
+    """Agent steps to the next take-over predicted at one observation (`inf`: none predicted),
+    from these actor and critic parameters; None for a learner without a critic."""
+    if not learner.config.critic:
+        return None
+    return float(_steps_to_takeover(learner, actor, critic, jax.numpy.asarray(obs, jax.numpy.float32)))
 
 
 def _run_reporting(work, status: str = "") -> None:
@@ -52,16 +81,44 @@ def _run_reporting(work, status: str = "") -> None:
 
 
 class ActorSnapshot:
-    """The acting policy on fixed actor parameters, replaced only between episodes."""
+    """The acting policy on fixed actor parameters, replaced only between episodes (`use`), with
+    the critic's of the same learner state: the take-over prediction reads the networks it acts
+    with. `prediction`: the one at the observation last acted on (None: none yet, or no critic)."""
 
-    def __init__(self, learner, params):
-        self.learner, self.params = learner, params
+    def __init__(self, learner, state):
+        self.learner = learner
+        self.prediction: float | None = None
+        self.use(state)
+
+    def use(self, state) -> None:
+        """Act on `state`'s actor and predict with its critic (one read: the same update's)."""
+        self.params, self.critic = state.actor, state.critic
 
     def reset(self) -> None:
-        pass
+        self.prediction = None
 
     def act(self, obs) -> np.ndarray:
-        return np.asarray(self.learner.act(self.params, jax.numpy.asarray(obs, jax.numpy.float32)))
+        obs = jax.numpy.asarray(obs, jax.numpy.float32)
+        action = np.asarray(self.learner.act(self.params, obs))
+        self.prediction = predict_takeover(self.learner, self.params, self.critic, obs)
+        return action
+
+
+class PredictingPolicy(LearnerPolicy):
+    """The learner's current policy ("step" mode: the state moves every step), which also
+    predicts the take-over from the state it acted with (`ActorSnapshot.prediction`)."""
+
+    prediction: float | None = None
+
+    def reset(self) -> None:
+        self.prediction = None
+
+    def act(self, obs) -> np.ndarray:
+        obs = jax.numpy.asarray(obs, jax.numpy.float32)
+        state, learner = self.owner.state, self.owner.learner
+        action = np.asarray(learner.act(state.actor, obs))
+        self.prediction = predict_takeover(learner, state.actor, state.critic, obs)
+        return action
 
 
 @dataclass
@@ -144,15 +201,37 @@ class Session:
 
     def _before_episode(self) -> None:
         if self.trainer is not None:
-            self.agent.params = self.trainer.state.actor
+            self.agent.use(self.trainer.state)
+        if hasattr(self.agent, "prediction"):  # the last episode's is not this one's
+            self.agent.prediction = None
+
+    @property
+    def predicts(self) -> bool:
+        """Whether the acting policy predicts take-overs (a learner with a critic)."""
+        return isinstance(self.agent, (ActorSnapshot, PredictingPolicy)) and bool(self.config.critic)
+
+    @property
+    def prediction_off(self) -> str | None:
+        """Why nothing predicts take-overs (None: `predicts`), in the window's words."""
+        if self.predicts:
+            return None
+        if self.config is None:
+            return "no learner"
+        return "no critic" if not self.config.critic else "not for this learner"  # navigation's: no per-step value
+
+    @property
+    def prediction(self) -> float | None:
+        """Steps to the next take-over predicted at the observation the agent last acted on
+        (`inf`: none predicted); None where nothing predicts (`predicts`) or before the first act."""
+        return getattr(self.agent, "prediction", None)
 
     def _chunk(self) -> int:
         return max(1, min(100, self.config.updates_per_step * 2)) if self.config.updates_per_step else 1
 
     def _acting_policy(self):
         if self.train_mode == "background":
-            return ActorSnapshot(self.online.learner, self.online.state.actor)
-        return self.online.policy
+            return ActorSnapshot(self.online.learner, self.online.state)
+        return PredictingPolicy(self.online)
 
     def _feed(self) -> None:
         rows = min(self.online.env_steps, self.config.buffer_capacity)
@@ -169,8 +248,10 @@ class Session:
             return []
         obs_dim = self.online.learner.obs_dim
 
-        def act() -> None:
+        def act() -> None:  # and the take-over prediction, computed with every act
             self.agent.act(np.zeros(obs_dim, np.float32))
+            if hasattr(self.agent, "prediction"):
+                self.agent.prediction = None
 
         def update() -> None:
             if self.train_mode == "background":
@@ -229,9 +310,12 @@ class Session:
         seed = episode_seed(self.seed, index)
         self._before_episode()
         steps: list[Step] = []
+        predictions: list[float] = []
 
         def _on_step(s: Step) -> None:
             steps.append(s)
+            p = self.prediction  # the agent acted at `s.obs` just before this step
+            predictions.append(np.nan if p is None else p)
             self._observe(s)
             if on_step is not None:
                 on_step(s)
@@ -247,7 +331,9 @@ class Session:
         if steps:
             if self.dataset is not None:
                 cut = quit_ or (ep is not None and ep.cut)
-                ds_index = self.dataset.append_episode(steps, seed, truncate_last=cut)
+                # infos[t] belongs to observations[t]: none at the last observation (no act there)
+                pred = np.array(predictions + [np.nan], np.float32)
+                ds_index = self.dataset.append_episode(steps, seed, truncate_last=cut, infos={PREDICTION_INFO: pred})
                 if self.rd is not None:
                     self.counters["dataset"] = self.dataset.link()
             self._finish_episode(index, steps, quit_)

@@ -12,10 +12,17 @@ The HUD is laid out by measured width (`font.size`): every line is wrapped, or a
 for the panel abbreviated, so that nothing runs past the panel at any window size; what does
 not fit below is left out rather than drawn over (`TeleopWindow.text_rects` lists what was
 drawn, for tests).
+
+The critic's take-over prediction (`takeover`, read every frame: `Session.prediction`) is a
+risk gauge along the foot of the scene, and while the agent drives and a take-over is predicted
+within `ask_within` steps, a "TAKE OVER?" banner over the scene (with `ask_sound`, a short beep
+when it appears). It only asks: the person still decides, with Space, as always.
 """
 from __future__ import annotations
 
 import collections
+import math
+import sys
 import threading
 import time
 from pathlib import Path
@@ -35,6 +42,8 @@ GIF_MAX_FRAMES = 1500  # a GIF is encoded at the end, from memory: a minute at 2
 
 BG, PANEL_BG, TEXT, DIM = (24, 24, 28), (34, 34, 40), (225, 225, 225), (150, 150, 155)
 PERSON, AGENT, WARN, REC = (255, 150, 40), (90, 170, 255), (255, 90, 90), (235, 60, 60)
+ASK, SAFE = (235, 90, 220), (130, 220, 130)  # the take-over prompt (unlike any driver's colour); none predicted
+DEFAULT_ASK_WITHIN = 10  # steps: the prompt's horizon where the run's config sets none (`ask_within`)
 PHASE_COLORS = {"compiling": (255, 210, 90), "training": (130, 220, 130), "waiting": (170, 190, 230),
                 "idle": DIM, "behind": (255, 170, 90), "off": DIM}
 
@@ -65,6 +74,59 @@ def _abbreviate(font, word: str, width: int) -> str:
     while word and font.size(word + "…")[0] > width:
         word = word[:-1]
     return word + "…" if word else ""
+
+
+def takeover_text(k: float | None, note: str = "no critic") -> str:
+    """The gauge's words for a prediction of `k` agent steps to the next take-over."""
+    if k is None:
+        return f"take-over prediction: {note}"
+    if math.isinf(k):
+        return "no take-over predicted"
+    if k < 0.5:
+        return "take-over now"
+    n = round(k)
+    return f"take-over in ~{n} step{'' if n == 1 else 's'}"
+
+
+def takeover_risk(k: float | None, within: int) -> float:
+    """The gauge's fill in [0, 1]: `within / (within + k)`, so a take-over predicted within
+    `within` steps fills it past half; 0 where none is predicted."""
+    if k is None or math.isinf(k):
+        return 0.0
+    return within / (within + max(k, 0.0))
+
+
+class Beep:
+    """A short tone through `pygame.mixer` (`--ask-sound`). Without an audio device (the mixer
+    does not start) it plays nothing, says so once on stderr, and never raises."""
+
+    def __init__(self, pygame):
+        self._pg, self._sound, self.failed, self.played = pygame, None, False, 0
+
+    def play(self) -> None:
+        if self.failed:
+            return
+        try:
+            if self._sound is None:
+                self._sound = self._make()
+            self._sound.play()
+            self.played += 1
+        except Exception as e:  # noqa: BLE001 - any audio failure only silences the cue
+            self.failed = True
+            print(f"reil teleop: no sound for the take-over prompt ({type(e).__name__}: {e})", file=sys.stderr)
+
+    def _make(self):
+        mixer = self._pg.mixer
+        if mixer.get_init() is None or mixer.get_init()[1] != -16:  # the tone below is signed 16-bit
+            mixer.quit()
+            mixer.init(frequency=44100, size=-16, channels=1)
+        rate, _, channels = mixer.get_init()
+        t = np.arange(int(rate * 0.12)) / rate
+        tone = np.sin(2 * np.pi * 880.0 * t) * np.minimum(1.0, np.minimum(t, t[-1] - t) / 0.01)  # no clicks
+        wave = (0.3 * 32767 * tone).astype(np.int16)
+        if channels > 1:
+            wave = np.repeat(wave[:, None], channels, axis=1)
+        return mixer.Sound(buffer=np.ascontiguousarray(wave).tobytes())
 
 
 def hud_width(window_width: int) -> int:
@@ -133,7 +195,8 @@ class VideoRecorder:
 
 class TeleopWindow:
     def __init__(self, human: HumanSupervisor, scene: SceneFn, size: tuple[int, int] = DEFAULT_SIZE, *,
-                 title: str = "reil teleop", max_fps: float = 60.0, record_video=None, screenshot_dir="."):
+                 title: str = "reil teleop", max_fps: float = 60.0, record_video=None, screenshot_dir=".",
+                 ask_within: int = DEFAULT_ASK_WITHIN, ask_sound: bool = False):
         import pygame
 
         self._pg = pygame
@@ -159,6 +222,16 @@ class TeleopWindow:
                           "learner": "", "hz": None}
         self.learner_status: Callable[[], str] | None = None
         """Called every frame for the learner line (what the learner is doing right now)."""
+        if ask_within < 1:
+            raise ValueError(f"ask_within must be >= 1, got {ask_within}")
+        self.takeover: Callable[[], float | None] | None = None
+        """Called every frame: steps to the next take-over predicted at the agent's latest
+        observation (`inf`: none; None: none yet). None: nothing predicts (`takeover_off` says why)."""
+        self.takeover_off = "no critic"
+        self.ask_within = int(ask_within)
+        self.asking = False  # the "take over?" prompt is on (the last frame drew it)
+        self.asks = 0  # times it came on
+        self.beep = Beep(pygame) if ask_sound else None
         self.preparing: dict | None = None  # the "preparing the learner" screen's state
         self.frame_times: collections.deque = collections.deque(maxlen=600)
         self.frame_count = 0  # frames drawn since the window opened
@@ -316,6 +389,8 @@ class TeleopWindow:
                 self.screen.blit(self._scene_surf, ((self.scene_size[0] - sw) // 2, (self.scene_size[1] - sh) // 2))
             if self._driving():  # the take-over, unmistakable: a frame round the scene too
                 pg.draw.rect(self.screen, PERSON, (0, 0, *self.scene_size), 5)
+            self._ask()
+            self._gauge()
             if self.paused:
                 self._bounds = pg.Rect(0, 0, *self.scene_size)
                 self._banner("PAUSED (P to resume)", WARN, 0, self.scene_size[0], self.scene_size[1] // 2 - 20)
@@ -330,6 +405,27 @@ class TeleopWindow:
 
     def _driving(self) -> bool:
         return self.human._driver() is not None
+
+    def _prediction(self) -> float | None:
+        return None if self.takeover is None or self.busy else self.takeover()
+
+    def _ask(self) -> None:
+        """The prompt: a banner over the scene (and a frame round it) while the agent drives and
+        a take-over is predicted within `ask_within` steps; the beep when it comes on."""
+        k = self._prediction()
+        was, self.asking = self.asking, (k is not None and k <= self.ask_within and not self._driving()
+                                         and not self.paused and self._scene_surf is not None)
+        if not self.asking:
+            return
+        pg = self._pg
+        self._bounds = pg.Rect(0, 0, *self.scene_size)
+        pg.draw.rect(self.screen, ASK, (0, 0, *self.scene_size), 3)
+        person = getattr(self.human, "driver_name", "you") == "you"
+        self._banner("TAKE OVER? hold Space" if person else "TAKE OVER?", ASK, 0, self.scene_size[0], 3)
+        if not was:
+            self.asks += 1
+            if self.beep is not None:
+                self.beep.play()
 
     def _line(self, s: str, x: int, y: int, width: int, color=TEXT, font=None, bottom: int | None = None) -> int:
         """`s` wrapped to `width` at (x, y); returns the y below it. Lines that would end below
@@ -434,6 +530,34 @@ class TeleopWindow:
         yy = key_top
         for k in keys:
             yy = self._line(k, x, yy, w, DIM, self.small)
+
+    def _gauge(self) -> None:
+        """The take-over risk along the scene's foot (the HUD panel has no line to spare at
+        the smallest window): a bar that fills past its middle mark when a take-over is
+        predicted within `ask_within` steps (`takeover_risk`), and its words beside it."""
+        pg, f = self._pg, self.small
+        if self._scene_surf is None:
+            return
+        sw, sh = self.scene_size
+        strip = pg.Rect(0, sh - f.get_linesize() - 8, sw, f.get_linesize() + 8)
+        self._bounds = pg.Rect(0, 0, sw, sh)
+        pg.draw.rect(self.screen, PANEL_BG, strip)
+        x = strip.x + 8
+        if self.takeover is not None:
+            k = self._prediction()
+            near = k is not None and k <= self.ask_within
+            bar = pg.Rect(x, strip.centery - 4, min(120, sw // 4), 8)
+            pg.draw.rect(self.screen, (70, 70, 80), bar)
+            fill = int(round(takeover_risk(k, self.ask_within) * bar.w))
+            if fill:
+                pg.draw.rect(self.screen, ASK if near else AGENT, (bar.x, bar.y, fill, bar.h))
+            pg.draw.line(self.screen, TEXT, (bar.centerx, bar.y - 2), (bar.centerx, bar.bottom + 1))  # `ask_within`
+            x = bar.right + 8
+            text = "take-over prediction: none yet" if k is None else takeover_text(k)
+            color = ASK if near else SAFE if k is not None and math.isinf(k) else TEXT if k is not None else DIM
+        else:
+            text, color = takeover_text(None, self.takeover_off), DIM
+        self._line(self._fit(f, text, strip.right - 8 - x)[0], x, strip.y + 4, strip.right - 8 - x, color, f)
 
     def _key_help(self) -> list[str]:
         if getattr(self.human, "driver_name", "you") == "you":
