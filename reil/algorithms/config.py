@@ -201,6 +201,9 @@ def validate(c: ReILConfig) -> None:
     _check(c.ask_steps >= 1, f"ask_steps must be >= 1, got {c.ask_steps}")
     if c.ask_within:
         _check(c.critic, "ask_within needs a critic: the take-over predictor is the critic's")
+        # the predictor reads Q as discounted steps worth at least r_task_min each (reil.algorithms.takeover)
+        _check(c.r_task_min > 0, f"ask_within needs a positive per-step task reward (r_task_min > 0, got "
+               f"{c.r_task_min}): the take-over predictor reads the critic's value as discounted steps")
     if c.critic and c.reward == "reil":
         check_r_int(c.r_int, c.r_task_min, c.gamma)
 
@@ -211,8 +214,8 @@ AUTHORS_CODE: dict = dict(exploration_noise_form="mixture", target_noise_form="m
                           twin_critic_init="copy", actor_every_update=True, critic_target_form="broadcast",
                           supervisor_rows="masked", time_limit="terminal", success_rule="mean_segment")
 # Fields of the CartPole protocol rather than of the learner: the authors' time limit and success
-# rule, and reil-ask's asking. The CartPole engine runs them; the Python loop refuses them.
-ENGINE_FIELDS = ("time_limit", "success_rule", "ask_within")
+# rule. The CartPole engine runs them; the Python loop refuses them (reil-ask's asking runs in both).
+ENGINE_FIELDS = ("time_limit", "success_rule")
 
 # `--profile NAME` of `reil train` and `reil bench cartpole`: config fields set before `--config`
 # and `--set` (which win). 'paper': SPEC 2/3 and TD3 as the paper writes them (the defaults);

@@ -252,7 +252,8 @@ class TaskBook:
                         e["partial_events"] = [0, 0]
                     if counted and "predictor" in e:
                         self.episode_counts(e["partial_value"], f, bool(log.terminated[t, j]), p.config.gamma,
-                                       p.config.pretrain_demo_steps + sum(e["lengths"]), into=e["predictor"])
+                                       p.config.pretrain_demo_steps + sum(e["lengths"]), into=e["predictor"],
+                                            r_step=p.config.r_task_min)
                         e["partial_value"] = []
                     e["lengths"].append(int(f.size))
                     e["supervised"].append(int(f.sum()))

@@ -8,6 +8,13 @@ that is where an online learner stores it and runs its updates.
 A step becomes final once the controller of the *next* step is known (`f_demo_next`, from
 which the flags are computed): the supervisor's decision for `s_{t+1}` is asked right after
 `env.step`, exactly once, and reused as `f_demo` of step `t+1`.
+
+reil-ask (`Asking`, from `OnlineLearner.asking`): right after that decision, the agent, driving,
+asks for a take-over where the supervisor would not take over and the critic predicts one near;
+the supervisor then drives `ask_steps` steps (`Supervisor.drive_asked`) before its own rule
+applies again - the CartPole engine's `env_transition`, whose semantics this is. `Step.asked`
+marks the step after which an asked take-over starts; `Step.f_demo_next` stays who drives next
+(the learner's row may hide the cut: `reil.interaction.online.step_to_row`).
 """
 from __future__ import annotations
 
@@ -55,6 +62,17 @@ class Step:
     next_obs: Any
     f_s: bool
     info: dict = field(default_factory=dict)
+    asked: bool = False  # the agent asked for the take-over that starts on the next step (reil-ask)
+
+
+@dataclass(frozen=True)
+class Asking:
+    """reil-ask in the loop: `asks(obs)`, whether the agent would ask for a take-over in `obs`
+    (the critic predicts one within `ask_within` steps), and `steps`, how many steps an asked
+    take-over lasts (`ask_steps`)."""
+
+    asks: Callable[[Any], bool]
+    steps: int
 
 
 @dataclass
@@ -73,6 +91,10 @@ class Episode:
     @property
     def supervised_steps(self) -> int:
         return int(self.f_demo.sum())
+
+    @property
+    def asked_takeovers(self) -> int:
+        return sum(s.asked for s in self.steps)
 
     @property
     def agent_segments(self) -> list[int]:
@@ -116,13 +138,14 @@ def run_episode(
     on_step: Callable[[Step], None] | None = None,
     keep_info: bool = False,
     reset_options: dict | None = None,
+    asking: Asking | None = None,
 ) -> Episode:
     """Run one episode; returns its record.
 
     Exploration noise is applied to the executed action whoever produced it (the reference runs
     did so for agent and supervisor): `noise_std * N(0, 1)` scaled to half the action range is
     added to it ('additive'), or it is mixed with a uniform action ('mixture', the authors' code;
-    `exploration_gain`, `exploration_offset`).
+    `exploration_gain`, `exploration_offset`). `asking`: reil-ask (`Asking`, the module's docstring).
     """
     low = np.asarray(env.action_space.low, np.float32)
     high = np.asarray(env.action_space.high, np.float32)
@@ -134,6 +157,7 @@ def run_episode(
     f_demo = int(supervisor.wants_control(obs, info))
     steps: list[Step] = []
     cut = False
+    asked_left = 0  # supervisor steps still owed to an asked take-over
     while max_steps is None or len(steps) < max_steps:
         agent_action = _as_action(agent.act(obs), low, high)
         if f_demo:
@@ -150,12 +174,17 @@ def run_episode(
         done = bool(terminated or truncated)
         last = done or (max_steps is not None and len(steps) + 1 >= max_steps)
         # no take-over can follow the last step of an episode (or of the caller's budget)
-        f_demo_next = f_demo if last else int(supervisor.wants_control(next_obs, next_info))
+        f_demo_next, asked = f_demo, False
+        if not last:
+            f_demo_next = int(supervisor.wants_control(next_obs, next_info))
+            if asking is not None:
+                f_demo_next, asked, asked_left = _ask(asking, supervisor, next_obs, next_info, f_demo,
+                                                      f_demo_next, asked_left)
         step = Step(
             obs=obs, action=action, agent_action=agent_action, label=label, f_demo=f_demo,
             f_demo_next=f_demo_next, r_task=float(r_task), terminated=bool(terminated), truncated=bool(truncated),
             next_obs=next_obs, f_s=bool(supervisor.task_done(next_obs, next_info)),
-            info=dict(next_info) if keep_info else {},
+            info=dict(next_info) if keep_info else {}, asked=asked,
         )
         steps.append(step)
         if on_step is not None:
@@ -165,3 +194,17 @@ def run_episode(
             break
         obs, info, f_demo = next_obs, next_info, f_demo_next
     return Episode(steps=steps, wall_time_s=time.perf_counter() - t0, cut=cut)
+
+
+def _ask(asking: Asking, supervisor: Supervisor, obs, info, f_demo: int, rule: int, left: int) -> tuple[int, bool, int]:
+    """reil-ask after the supervisor's rule decided `rule` for the next step's `obs`: the agent,
+    driving, asks where the rule would not take over and `asking.asks(obs)`; the supervisor then
+    drives `asking.steps` steps from `obs` on, whatever its rule says (a supervisor that cannot be
+    made to drive, a person, ends the asked take-over). `left`: the asked steps still owed before
+    this one. Returns `(f_demo_next, asked, left after it)` (`env_transition`'s `asked_left`)."""
+    owed = left > 0
+    asked = not f_demo and not rule and bool(asking.asks(obs))
+    if (owed or asked) and not rule and not supervisor.drive_asked(obs, info):
+        return rule, False, 0
+    left = asking.steps - 1 if asked else (left - 1 if owed else 0)
+    return int(rule or owed or asked), asked, left

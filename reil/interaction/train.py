@@ -288,15 +288,17 @@ def run_online(rd: RunDir, env, supervisor: Supervisor, online: OnlineLearner, c
                 ep = run_episode(env, online.policy, supervisor, seed=episode_seed(seed, ep_index),
                                  noise=noise, noise_std=config.exploration_noise,
                                  noise_form=config.exploration_noise_form,
-                                 max_steps=budget - counters["env_steps"],
+                                 max_steps=budget - counters["env_steps"], asking=online.asking,
                                  on_step=lambda s: (online.observe(s), bar.advance(s.f_demo)))
             except TrainingDiverged as e:
                 raise TrainingDiverged(
                     f"{e} (episode {ep_index}); training stopped, the last good checkpoint "
                     f"(after {counters['episodes']} episodes) is kept in {rd.checkpoint_path}") from None
+            # reil-ask: the episode's asked take-overs (its other take-overs are the supervisor's own)
+            asked = {"asked_takeovers": ep.asked_takeovers} if online.asking is not None else None
             end_episode(rd, online, counters, index=ep_index, f_demo=ep.f_demo,
                         terminated=bool(ep.steps and ep.steps[-1].terminated), cut=ep.cut,
-                        success_len=success_len, wall_time_s=time.perf_counter() - t_start)
+                        success_len=success_len, wall_time_s=time.perf_counter() - t_start, extra=asked)
             bar.episode_done(counters)
     finally:
         bar.close()

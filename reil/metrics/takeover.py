@@ -34,7 +34,7 @@ def steps_to_event(f_demo, fell: bool) -> np.ndarray:
 
 
 def episode_counts(values, f_demo, fell: bool, gamma: float, first_step: int, ks=KS, bin_steps: int = BIN_STEPS,
-                   into: dict | None = None) -> dict:
+                   into: dict | None = None, r_step: float = 1.0) -> dict:
     """Add one episode's confusion counts to `into` (`{str(K): [[tp, fp, fn, tn], ...]}`, one
     row per `bin_steps` environment steps of the run, the episode's first step being the run's
     step `first_step`) and return it. Only agent steps count: the supervisor's are not predicted."""
@@ -45,7 +45,7 @@ def episode_counts(values, f_demo, fell: bool, gamma: float, first_step: int, ks
     bins = (first_step + np.arange(v.size)) // bin_steps
     for k in ks:
         rows = into.setdefault(str(k), [])
-        truth, pred = k_true <= k, takeover_near(v, gamma, k)
+        truth, pred = k_true <= k, takeover_near(v, gamma, k, r_step)
         for b in np.unique(bins[agent]):
             m = agent & (bins == b)
             while len(rows) <= b:

@@ -269,7 +269,8 @@ def seed_step(p: Protocol, run: RunState, g, live, noise, reset_states, base_key
     expert_action = jnp.clip(p.expert.apply(expert_params, run.env.obs), low, high)
     asks = None
     if c.ask_within:
-        asks = lambda obs: takeover_near(learner.value(run.learner, obs[None])[0], c.gamma, c.ask_within)  # noqa: E731
+        asks = lambda obs: takeover_near(learner.value(run.learner, obs[None])[0], c.gamma, c.ask_within,  # noqa: E731
+                                         c.r_task_min)
     env, row, log = env_transition(p, run.env, agent_action, expert_action, noise, reset_states, asks)
     if c.critic:  # the predictor's reading of every step, for its precision and recall
         log = log._replace(value=learner.value(run.learner, run.env.obs[None])[0])

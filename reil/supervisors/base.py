@@ -5,7 +5,8 @@ The interaction loop (`reil.interaction.loop`) asks, once per step and in this o
 `wants_control(obs)` (take over / keep control: sets `f_demo`), `act(obs)` when it drives,
 `label(obs)` for the desired action on agent steps (may be None), and `task_done(obs)` for the
 supervisor's task-end signal `f_s`. The swap of the agent's action for the supervisor's
-happens in the loop, in one place (LeRobot's intervention step).
+happens in the loop, in one place (LeRobot's intervention step). With reil-ask the loop also
+calls `drive_asked(obs)` where the agent asked for a take-over its rule would not make.
 
 `Supervisor.from_functions(act, takes_over, hands_back=None, ...)` builds one from plain
 functions of the observation, for scripted controllers.
@@ -34,6 +35,15 @@ class Supervisor:
     def label(self, obs: Any, info: dict | None = None) -> Optional[np.ndarray]:
         """The action the supervisor would take now (for the action-error metric); None if unknown."""
         return None
+
+    def drive_asked(self, obs: Any, info: dict | None = None) -> bool:
+        """reil-ask: the agent asked the supervisor to drive at `obs`, where `wants_control(obs)`
+        said no (the first step of an asked take-over and each one after it, `ask_steps` in all).
+        True: it drives (the loop calls `act(obs)`); a rule that remembers whether it drove
+        (hysteresis) must remember here that it did, as the CartPole engine's rule does. A
+        simulated supervisor can always act, so the default is True; a person cannot be made to
+        drive (`HumanSupervisor` says False: the teleop window's prompt asks them instead)."""
+        return True
 
     def task_done(self, obs: Any, info: dict | None = None) -> bool:
         """The supervisor's task-termination signal `f_s`."""
@@ -77,6 +87,10 @@ class FunctionSupervisor(Supervisor):
 
     def reset(self, obs, info=None):
         self.in_control = False
+
+    def drive_asked(self, obs, info=None):
+        self.in_control = True  # `hands_back` decides the end, as after its own take-over
+        return True
 
     def wants_control(self, obs, info=None):
         if not self.in_control:
@@ -125,3 +139,6 @@ class NoSupervisor(Supervisor):
 
     def wants_control(self, obs, info=None):
         return False
+
+    def drive_asked(self, obs, info=None):
+        return False  # nobody to drive

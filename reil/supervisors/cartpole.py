@@ -182,6 +182,10 @@ class DGoodSupervisor(Supervisor):
         self.driving = bool(supervisor_drives(np.asarray(obs), np.bool_(self.driving), self.d_good))
         return self.driving
 
+    def drive_asked(self, obs, info=None) -> bool:
+        self.driving = True  # the rule's memory is who drove, as the engine's `drives(next_obs, f_demo)`
+        return True
+
     def act(self, obs, info=None):
         return self.policy(obs)
 

@@ -233,6 +233,11 @@ class HumanSupervisor(Supervisor):
         self._was_driving = driving
         return driving
 
+    def drive_asked(self, obs, info=None) -> bool:
+        """False: a person cannot be made to drive; where the critic predicts a take-over the
+        teleop window prompts them ("TAKE OVER?") and they decide with the take-over control."""
+        return False
+
     def act(self, obs, info=None) -> np.ndarray:
         d = self._driver()
         if d is None:  # released between wants_control and act: hold still

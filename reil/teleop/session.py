@@ -56,13 +56,15 @@ class _Networks(NamedTuple):
 
 @functools.partial(jax.jit, static_argnums=0)
 def _steps_to_takeover(learner, actor, critic, obs):
-    return steps_to_takeover(learner.value(_Networks(actor, critic), obs[None])[0], learner.config.gamma)
+    c = learner.config
+    return steps_to_takeover(learner.value(_Networks(actor, critic), obs[None])[0], c.gamma, c.r_task_min)
 
 
 def predict_takeover(learner, actor, critic, obs) -> float | None:
     """Agent steps to the next take-over predicted at one observation (`inf`: none predicted),
-    from these actor and critic parameters; None for a learner without a critic."""
-    if not learner.config.critic:
+    from these actor and critic parameters; None for a learner without a critic, or whose task
+    reward can be negative (the value is then no count of steps: reil.algorithms.takeover)."""
+    if not learner.config.critic or learner.config.r_task_min <= 0:
         return None
     return float(_steps_to_takeover(learner, actor, critic, jax.numpy.asarray(obs, jax.numpy.float32)))
 
@@ -208,7 +210,8 @@ class Session:
     @property
     def predicts(self) -> bool:
         """Whether the acting policy predicts take-overs (a learner with a critic)."""
-        return isinstance(self.agent, (ActorSnapshot, PredictingPolicy)) and bool(self.config.critic)
+        return (isinstance(self.agent, (ActorSnapshot, PredictingPolicy)) and bool(self.config.critic)
+                and self.config.r_task_min > 0)
 
     @property
     def prediction_off(self) -> str | None:
@@ -217,7 +220,11 @@ class Session:
             return None
         if self.config is None:
             return "no learner"
-        return "no critic" if not self.config.critic else "not for this learner"  # navigation's: no per-step value
+        if not self.config.critic:
+            return "no critic"
+        if self.config.r_task_min <= 0:
+            return "not for a negative reward"
+        return "not for this learner"  # navigation's: no per-step value
 
     @property
     def prediction(self) -> float | None:
@@ -297,7 +304,7 @@ class Session:
         if self.train_mode == "step":
             self.online.observe(step)
             return
-        self.online.buffer = _store(self.online.buffer, step_to_row(step))
+        self.online.buffer = _store(self.online.buffer, step_to_row(step, self.config.ask_cut))
         self.online.env_steps += 1
         n, batch = self.online.env_steps, self.config.batch_size
         if n - self._fed_at >= self.snapshot_every or (self._fed_at < batch <= n):
@@ -324,7 +331,7 @@ class Session:
         try:
             ep = run_episode(self.env, self.agent, self.supervisor, seed=seed, noise=self.noise,
                         noise_std=self.noise_std, noise_form=self.noise_form, max_steps=self.max_steps, on_step=_on_step,
-                        keep_info=self.keep_info)
+                        keep_info=self.keep_info, asking=self.online.asking if self.online is not None else None)
         except TeleopQuit:
             quit_ = True
         ds_index = None

@@ -629,6 +629,13 @@ class WatchedSupervisor(HumanSupervisor):
         self.takeovers += int(self._driving and not was)
         return self._driving
 
+    def drive_asked(self, obs, info=None) -> bool:
+        """reil-ask: the simulated supervisor drives when the agent asks (a person is only prompted)."""
+        ok = bool(self.inner.drive_asked(obs, info))
+        self.takeovers += int(ok and not self._driving)
+        self._driving = self._driving or ok
+        return ok
+
     def act(self, obs, info=None) -> np.ndarray:
         return self.inner.act(obs, info)
 
