@@ -44,12 +44,29 @@ def summary(runs: list[dict]) -> dict:
     return out
 
 
+def markdown(done: dict) -> str:
+    """The study as a table: mean (std) over the seeds of each setting."""
+    rows = ["| setting | ask_within / ask_steps / ask_cut | success | supervised steps | forced take-overs "
+            "| asked take-overs | falls | env steps |", "|---|---|---|---|---|---|---|---|"]
+    for name, v in done["settings"].items():
+        o, s = v["overrides"], v["summary"]
+        fields = f"{o['ask_within']} / {o['ask_steps']} / {o['ask_cut']}" if o else "- (ReIL)"
+        cells = " | ".join(f"{s[k]['mean']:g} ({s[k]['std']:g})"
+                           for k in ("supervised_steps", "forced_takeovers", "asked_takeovers", "falls"))
+        rows.append(f"| {name} | {fields} | {s['succeeded']}/{s['n']} | {cells} "
+                    f"| {s['env_steps']['mean']:g} ({s['env_steps']['std']:g}) |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--budget", type=int, default=15_000)
     ap.add_argument("--only", default="", help="comma-separated setting names (default: all)")
+    ap.add_argument("--markdown", action="store_true", help="print the table of the settings in --out and stop")
     args = ap.parse_args()
+    if args.markdown:
+        return print(markdown(json.loads(args.out.read_text())))
     done = json.loads(args.out.read_text()) if args.out.exists() else {"seeds": SEEDS, "budget": args.budget,
                                                                        "settings": {}}
     if done["seeds"] != SEEDS or done["budget"] != args.budget:
