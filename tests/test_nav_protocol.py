@@ -407,8 +407,8 @@ def test_merge_combines_side_by_side_runs_and_refuses_other_protocols_or_duplica
     (tmp_path / "faster").mkdir()
     (tmp_path / "faster" / nav.RESULTS_FILE).write_text(json.dumps(faster))
     mixed = nav.merge([tmp_path / "reil", tmp_path / "faster"], tmp_path / "mixed", figures=False)
-    assert [m["speed_settings"] for m in mixed["meta"]["merged_from"]] == [{"length_buckets": 1},
-                                                                          {"length_buckets": 8}]
+    assert [m["speed_settings"] for m in mixed["meta"]["merged_from"]] == [{"length_buckets": 1, "predictor": True},
+                                                                          {"length_buckets": 8, "predictor": True}]
     assert mixed["runs"] == res["runs"]
     other = json.loads((tmp_path / "reil" / nav.RESULTS_FILE).read_text())
     other["meta"]["settings"]["latent"] = 99

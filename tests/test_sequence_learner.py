@@ -161,6 +161,25 @@ def test_acting_policy_equals_full_pass_across_resets(learner, state):
             np.testing.assert_allclose(p_tf, jax.nn.sigmoid(tf_full[0, d + i]), rtol=1e-5, atol=1e-6)
 
 
+def test_value_is_the_smaller_critic_at_the_actors_action_and_reads_no_later_frame(learner, state):
+    """The take-over predictor's `min_i Q_i(s_t, pi(s_t))`: later frames (observations, flags,
+    actions) changed from frame 5 on leave frames 0-4 as they were."""
+    seq = hand_built(True)
+    batch = batch_of(seq, hand_built(False, seed=1))
+    inp = model_inputs(batch, True)
+    v = np.asarray(learner.value(state, inp))
+    a, _ = learner.pi(state.actor, inp)
+    q_at_pi = np.min(np.asarray(learner.q(state.critic, inp, a)), axis=0)
+    np.testing.assert_allclose(v, q_at_pi, rtol=1e-5, atol=1e-7)
+    rng = np.random.default_rng(9)
+    later = seq._replace(obs=np.concatenate([seq.obs[:5], rng.normal(size=seq.obs[5:].shape)]),
+                         action=np.concatenate([seq.action[:5], rng.uniform(-0.1, 0.1, seq.action[5:].shape)]),
+                         f_demo=np.concatenate([seq.f_demo[:5], 1.0 - seq.f_demo[5:]]).astype(np.float32))
+    v2 = np.asarray(learner.value(state, model_inputs(batch_of(later), True)))
+    np.testing.assert_allclose(v2[0, :5], v[0, :5], rtol=1e-5)
+    assert not np.allclose(v2[0, 5:8], v[0, 5:8], rtol=1e-3)  # the change does reach the later frames
+
+
 # --------------------------------------------------------------------------- learning check
 def two_way_task(rng, n, with_demo):
     """The supervisor wants `a = 0.5 s`, `s = +-1` drawn per episode; episode frames are noise.

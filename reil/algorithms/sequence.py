@@ -324,6 +324,14 @@ class SequenceLearner:
         # twice as slow on CPU (reil bench model).
         return jnp.stack([self.critic_net.apply(jax.tree.map(lambda p: p[i], critic_params), inp) for i in range(2)])
 
+    @functools.partial(jax.jit, static_argnums=0)
+    def value(self, state: LearnerState, inp: Inputs):
+        """`min_i Q_i(s_t, pi(s_t))` per frame, `(B, T)`: the critics at the actor's own action,
+        the smaller of the twins as the TD3 target takes it (the take-over predictor,
+        `reil.algorithms.takeover`). Causal like `pi` and `q`: frame t reads frames up to t."""
+        a, _ = self.pi(state.actor, inp)
+        return jnp.min(self.q(state.critic, inp, a), axis=0)
+
     # ---------------------------------------------------------------- losses
     def critic_targets(self, state: LearnerState, batch: SeqBatch, key):
         """Per-frame TD targets `y (B, T)` (valid on `ep_mask`) and the frame targets they came from."""

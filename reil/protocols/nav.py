@@ -10,7 +10,9 @@ Every navigation command runs through here: `reil train nav-oa|nav-th` and `reil
 Online protocol, per episode:
 
 1. `run_episode` (the one interaction loop) with a `SequenceAgent` and the supervisor;
-2. the episode is packed with the demonstration it was conditioned on into one sequence
+2. the critic's take-over predictor is scored on the episode, before any update
+   (`predictor_record`, `NavSettings.predictor`; `predictor_report` sums a run up); the episode
+   is packed with the demonstration it was conditioned on into one sequence
    `[demo, episode, s_{T+1}]` and stored in the sequence memory;
 3. `train_epochs` runs the between-episode schedule (`epochs_per_episode` passes over the
    stored sequences), keyed by `epochs_key(seed, episode)`;
@@ -63,14 +65,17 @@ import numpy as np
 import reil
 from reil.algorithms.config import make_config
 from reil.algorithms.sequence import (
-    SequenceLearner, SequenceMemory, SequencePolicy, pack_sequence, sequence_memory_add, sequence_memory_init,
+    SequenceLearner, SequenceMemory, SequencePolicy, model_inputs, pack_sequence, sequence_memory_add,
+    sequence_memory_init, stack_sequences,
 )
+from reil.algorithms.takeover import value_threshold
 from reil.data.rundir import RunDir, RunDirError
 from reil.interaction.loop import Episode, Step, ZeroAgent, run_episode
 from reil.interaction.seeding import (
     demo_episode_seed, episode_seed, epochs_key, eval_episode_seed, learner_key, offline_key, queue_episode_seed,
 )
 from reil.metrics.nav import episode_metrics
+from reil.metrics.takeover import BIN_STEPS, KS, episode_counts, precision_recall, steps_to_event
 from reil.supervisors.base import AlwaysInControl
 from reil.protocols.nav_settings import (  # noqa: F401 - the settings and options are part of this protocol
     MAX_STEPS, MEMORY_CAPACITY, NAV_ENVS, OBS_SHAPE, PRESETS, PROTOCOLS, TEACHABLE_DEMOS, TF_THRESHOLD, NavSettings,
@@ -216,6 +221,97 @@ def episode_row(ep: Episode, index: int, task: str, agent=None) -> dict:
     p_tf = getattr(agent, "p_tf", None)
     return {"episode": index, "task": task, **nav_metrics(ep), **outcome(ep), "takeovers": episode_takeovers(ep),
             "p_tf_max": float(max(p_tf)) if p_tf else None, "episode_wall_s": ep.wall_time_s}
+
+
+# ---------------------------------------------------------------------- the take-over predictor
+def episode_values(learner: SequenceLearner, state, demo: dict | None, record: dict, seq_len: int) -> np.ndarray:
+    """`min_i Q_i(s_t, pi(s_t))` on each step of one recorded episode (`episode_record`), in one
+    full pass over `[demo, episode]` as the actor and critics see it in training (the pass the
+    acting cache equals, `SequencePolicy`), packed into the memory's `seq_len` slots: one compile
+    for every episode (padding sits after the episode, where the causal model never looks back
+    from). `(T,)` float32."""
+    batch = jax.tree.map(jnp.asarray, stack_sequences([pack_sequence(demo, record, seq_len)]))
+    v = learner.value(state, model_inputs(batch, learner.prev_action))
+    d = demo_len(demo)
+    return np.asarray(v[0, d:d + len(record["action"])])
+
+
+def predictor_record(learner: SequenceLearner, state, demo: dict | None, record: dict, fell: bool,
+                     seq_len: int) -> dict:
+    """One episode's take-over predictor, the row's `predictor` field: `q` (per step, rounded to 5
+    decimals: what every later score reads), `f_demo` ("0"/"1" per step), `fell` (the episode
+    ended by a failure: the drive then ends at an event, `steps_to_event`), and `counts`, per K
+    `[tp, fp, fn, tn]` of "a take-over within K steps" predicted by the step threshold
+    `steps_to_takeover(q, gamma, r_task_min) <= K`. Navigation's `R_task >= 1` per step with
+    `r_int = 0` makes a drive of k steps worth at least `(1 - gamma^(k-1)) / (1 - gamma)`, less than
+    the threshold's `(1 - gamma^K) / (1 - gamma)` at k = K: the threshold errs towards predicting."""
+    c = learner.config
+    q = np.round(episode_values(learner, state, demo, record, seq_len), 5)
+    f = np.asarray(record["f_demo"]) > 0.5
+    counts = episode_counts(q / c.r_task_min, f, fell, c.gamma, 0, bin_steps=len(q) + 1)
+    return {"q": [float(x) for x in q], "f_demo": "".join("1" if x else "0" for x in f), "fell": bool(fell),
+            "counts": {k: rows[0] if rows else [0, 0, 0, 0] for k, rows in counts.items()}}
+
+
+def best_f1_threshold(q, truth) -> float | None:
+    """The threshold `thr` on Q whose prediction `q <= thr` has the largest F1 against `truth`
+    (the smallest such value on ties); None without a positive."""
+    q, truth = np.asarray(q, np.float64), np.asarray(truth, bool)
+    if not truth.any():
+        return None
+    order = np.argsort(q, kind="stable")
+    qs, tp = q[order], np.cumsum(truth[order])
+    distinct = np.r_[qs[1:] != qs[:-1], True]  # `q <= qs[i]` predicts every step up to the last tie
+    f1 = np.where(distinct, 2.0 * tp / (np.arange(1, qs.size + 1) + truth.sum()), -1.0)
+    return float(qs[int(np.argmax(f1))])
+
+
+def predictor_report(rows: Sequence[dict], gamma: float, r_step: float, ks=KS, parts: int = 3) -> dict | None:
+    """Precision and recall of the take-over predictor over a run's rows (those with `predictor`),
+    per K: the step threshold `value_threshold(gamma, K, r_step)` over the whole run, per
+    `parts` consecutive parts of its episodes and per `BIN_STEPS` environment steps (`bins`,
+    `[tp, fp, fn, tn]`, `episode_counts`'s record), and the calibrated threshold, the Q that
+    maximises F1 on the first half of the episodes, scored on the second half (held out) and per
+    part (parts inside the first half are in-sample). None without a scored episode."""
+    eps = [r["predictor"] for r in rows if r.get("predictor")]
+    if not eps:
+        return None
+    qs = [np.asarray(e["q"], np.float64) for e in eps]
+    fs = [np.array([ch == "1" for ch in e["f_demo"]], bool) for e in eps]
+    k_true = [steps_to_event(f, e["fell"]) for f, e in zip(fs, eps)]
+    half, split = len(eps) // 2, np.array_split(np.arange(len(eps)), parts)
+
+    def scored(idx, k, thr):
+        if thr is None:
+            return None
+        counts = np.zeros(4, np.int64)  # [tp, fp, fn, tn]
+        for i in idx:
+            agent = ~np.isnan(k_true[i])
+            t, p = k_true[i][agent] <= k, qs[i][agent] <= thr
+            counts += [np.sum(p & t), np.sum(p & ~t), np.sum(~p & t), np.sum(~p & ~t)]
+        return {"episodes": [int(idx[0]), int(idx[-1]) + 1] if len(idx) else None, **precision_recall(counts)}
+
+    out = {"episodes": len(eps), "agent_steps": int(sum(np.sum(~np.isnan(k)) for k in k_true)), "gamma": gamma,
+           "r_step": r_step, "bin_steps": BIN_STEPS, "K": {}}
+    bins: dict = {}
+    first = 0
+    for q, f, e in zip(qs, fs, eps):
+        episode_counts(q / r_step, f, e["fell"], gamma, first, ks, BIN_STEPS, into=bins)
+        first += q.size
+    for k in ks:
+        thr = value_threshold(gamma, k, r_step)
+        agent = [~np.isnan(k_true[i]) for i in range(half)]
+        fit = np.concatenate([qs[i][a] for i, a in enumerate(agent)] or [np.zeros(0)])
+        truth = np.concatenate([k_true[i][a] <= k for i, a in enumerate(agent)] or [np.zeros(0, bool)])
+        cal = best_f1_threshold(fit, truth)
+        out["K"][str(k)] = {
+            "step": {"threshold": thr, "all": scored(range(len(eps)), k, thr),
+                     "parts": [scored(p, k, thr) for p in split], "bins": bins.get(str(k), [])},
+            "calibrated": {"threshold": cal, "fit_episodes": [0, half],
+                           "fit": scored(range(half), k, cal), "held_out": scored(range(half, len(eps)), k, cal),
+                           "parts": [scored(p, k, cal) for p in split]},
+        }
+    return out
 
 
 def supervisor_record(env, supervisor, seed: int, max_steps: int = MAX_STEPS) -> dict:
@@ -402,6 +498,12 @@ class NavRun:
             raise ValueError(f"{self.run['task']} is a multi-task run")
         return self.tasks[0]
 
+    @property
+    def scores_predictor(self) -> bool:
+        """Whether episodes get the take-over predictor's scores: `NavSettings.predictor`, and a
+        critic to read (HG-DAgger and reil-only-bc have none that learns)."""
+        return bool(self.settings.predictor and self.learner.config.critic)
+
     def _tree(self):
         return (self.state, {t: pad_demo(d, self.settings.max_steps) for t, d in self.demos.items()}), self.memory
 
@@ -439,6 +541,8 @@ class NavRun:
         epochs_key(self.seed, 0)
         if self.learner.config.epochs_per_episode > 0:
             all_finite(self.learner.warm_up(self.state, memory, epochs_key(self.seed, 0)).actor)
+        if self.scores_predictor:
+            predictor_record(self.learner, self.state, None, dummy, False, self.settings.seq_len)
         import tensorboardX.proto.event_pb2  # noqa: F401  (end_episode's scalar writer; a slow first import)
 
     # ----------------------------------------------------------------- between episodes
@@ -450,6 +554,14 @@ class NavRun:
 
         t0 = time.perf_counter()
         rec = episode_record(ep)
+        out = outcome(ep)
+        # The take-over predictor, scored before this episode's updates: navigation's learner
+        # changes only here, between episodes (`run_online` builds each episode's agent from
+        # `self.state`; a teleop session acts on the state of its last `refresh`, which follows
+        # `learn`), so this pass reads the parameters the episode was driven with.
+        pred = (predictor_record(self.learner, self.state, demo, rec, out["failure"] is not None, self.settings.seq_len)
+                if self.scores_predictor else None)
+        t_pred = time.perf_counter() - t0
         memory = sequence_memory_add(self.memory, pack_sequence(demo, rec, self.settings.seq_len))
         state, metrics = self.state, None
         if train:
@@ -458,12 +570,13 @@ class NavRun:
             if not all_finite(state.actor):
                 raise TrainingDiverged(f"a loss became NaN/inf after episode {index}; the last good checkpoint is kept")
         self.state, self.memory = state, memory
-        out = outcome(ep)
         self.demos[task] = next_demo(self.settings, demo, rec, out["success"])
         if metrics is not None:
             self.metrics = {k: float(v) for k, v in metrics.items()}
         row = {**episode_row(ep, index, task, agent), "demo_len": demo_len(demo), "memory_size": int(memory.size),
                "train_wall_s": time.perf_counter() - t0}
+        if pred is not None:
+            row["predictor"], row["predictor_wall_s"] = pred, t_pred  # the wall time beside, as the row's others
         self.episodes.append(row)
         return row
 
@@ -499,7 +612,9 @@ class NavRun:
                 "episodes": len(self.episodes), "successes": sum(bool(r["success"]) for r in self.episodes),
                 "env_steps": int(self.counters["env_steps"]), "supervised_steps": int(self.counters["supervised_steps"]),
                 "wall_time_s": round(self.wall_s, 3), "run_dir": None if self.rd is None else str(self.rd.path),
-                **{k: _finite(s[k]["mean"]) for k in METRICS if k in s}}
+                **{k: _finite(s[k]["mean"]) for k in METRICS if k in s},
+                "predictor": predictor_report(self.episodes, self.learner.config.gamma,
+                                              self.learner.config.r_task_min)}
 
 
 def _finite(x: float) -> float | None:
@@ -785,4 +900,4 @@ __all__ = ["NAV_ENVS", "PRESETS", "NavSettings", "NavRun", "SequenceAgent", "mak
            "create_run", "online_run_dir", "open_session_run", "is_nav_run", "run_online", "merge_memories",
            "train_offline", "train_offline_dataset", "evaluate", "evaluate_run", "run_task_queue", "queue_run",
            "TF_THRESHOLD", "TEACHABLE_DEMOS", "MEMORY_CAPACITY", "add_nav_options", "nav_settings",
-           "given_nav_options"]
+           "given_nav_options", "episode_values", "predictor_record", "predictor_report", "best_f1_threshold"]

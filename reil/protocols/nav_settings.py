@@ -81,14 +81,21 @@ class NavSettings:
     """What conditions an episode: the last successful one, an expert demonstration, or none."""
     max_steps: int = MAX_STEPS
     """Steps of an episode, at most the environments' limit."""
+    predictor: bool = True
+    """Score the critic's take-over predictor on every online episode with a critic.
+    `reil.protocols.nav.predictor_record`: one forward pass over the episode before its updates,
+    its per-step `min_i Q_i(s, pi(s))` and confusion counts in the episode's row. It reads the
+    learner and changes nothing it does; at the cpu sizes it costs a median 0.05 s an episode
+    (`predictor_wall_s`), 0.2% of an episode with its updates (docs/results/nav/README.md)."""
     config: dict = field(default_factory=dict)
     """Other `ReILConfig` fields, over the paper's navigation table (`--set alpha=0.1`)."""
 
-    SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets",)
-    """Settings that change how fast updates run, not the protocol, so a run may be continued with
-    other values (`online_run_dir`) and merged into one table (`reil bench nav --merge`).
-    length_buckets only skips padding. Not chunk_blocks: the number of chunks sets how the PRNG
-    key is split, so it changes which minibatches are drawn."""
+    SPEED_ONLY: ClassVar[tuple[str, ...]] = ("length_buckets", "predictor")
+    """Settings that change how fast a run goes or what it measures, not the protocol, so a run may
+    be continued with other values (`online_run_dir`) and merged into one table (`reil bench nav
+    --merge`). length_buckets only skips padding; predictor only reads the learner. Not
+    chunk_blocks: the number of chunks sets how the PRNG key is split, so it changes which
+    minibatches are drawn."""
 
     @classmethod
     def protocol(cls, settings: dict) -> dict:
@@ -142,8 +149,10 @@ class NavSettings:
         return demo + self.max_steps + 1
 
     def is_paper(self) -> bool:
-        """The paper's learner, schedule and episode length (how updates are chunked aside)."""
-        paper = NavSettings(demo=self.demo, chunk_blocks=self.chunk_blocks, length_buckets=self.length_buckets)
+        """The paper's learner, schedule and episode length (how updates are chunked and what is
+        measured aside)."""
+        paper = NavSettings(demo=self.demo, chunk_blocks=self.chunk_blocks, length_buckets=self.length_buckets,
+                            predictor=self.predictor)
         return self == paper
 
     def to_dict(self) -> dict:
