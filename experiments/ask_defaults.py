@@ -28,10 +28,10 @@ SETTINGS = [
     ("ask10-steps1-nocut", "reil-ask", dict(ask_within=10, ask_steps=1, ask_cut=False)),
     # the rule: the cut stays at every take-over, asked ones included
     ("ask10-steps3-cut", "reil-ask", dict(ask_within=10, ask_steps=3, ask_cut=True)),
-    ("ask5-steps3-nocut", "reil-ask", dict(ask_within=5, ask_steps=3, ask_cut=False)),
-    ("ask20-steps3-nocut", "reil-ask", dict(ask_within=20, ask_steps=3, ask_cut=False)),
+    ("ask20-steps1-nocut", "reil-ask", dict(ask_within=20, ask_steps=1, ask_cut=False)),
+    ("ask5-steps1-nocut", "reil-ask", dict(ask_within=5, ask_steps=1, ask_cut=False)),
+    ("ask10-steps1-cut", "reil-ask", dict(ask_within=10, ask_steps=1, ask_cut=True)),
     ("ask10-steps10-nocut", "reil-ask", dict(ask_within=10, ask_steps=10, ask_cut=False)),
-    ("ask10-steps10-cut", "reil-ask", dict(ask_within=10, ask_steps=10, ask_cut=True)),
 ]
 KEYS = ("success", "supervised_steps", "env_steps", "forced_takeovers", "asked_takeovers", "falls")
 

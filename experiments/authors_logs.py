@@ -17,7 +17,8 @@ Only the pickles' plain tuples of numbers are read (a restricted unpickler), not
     python experiments/authors_logs.py iil-cartpole/data/logs docs/results/cartpole/authors-profile
 
 Prints JSON: per algorithm, the authors' runs (success count, supervised steps of successful runs:
-mean, std ddof=1), ours from the results folder, and Welch's t-test ours against theirs.
+mean, std ddof=1), ours from the results folder, and Welch's t-test ours against theirs and
+against the paper's table row (`reil.bench.report.PAPER`).
 """
 from __future__ import annotations
 
@@ -58,6 +59,17 @@ def _stats(runs: list[dict]) -> dict:
             "supervised_std": round(float(sup.std(ddof=1)), 3) if sup.size > 1 else None}
 
 
+def _vs_paper(ours: list[int], algo: str) -> dict:
+    """Welch's test against the paper's table row (mean, std, successes: `report.PAPER`)."""
+    from scipy.stats import ttest_ind_from_stats
+
+    m, sd, n, _ = report.PAPER[algo]
+    if len(ours) < 2:
+        return {"t": None, "p": None}
+    t = ttest_ind_from_stats(np.mean(ours), np.std(ours, ddof=1), len(ours), m, sd, n, equal_var=False)
+    return {"t": float(t.statistic), "p": float(t.pvalue)}
+
+
 def compare(logs: Path, results: Path) -> dict:
     res = report.read_results(results)
     if res is None:
@@ -70,7 +82,8 @@ def compare(logs: Path, results: Path) -> dict:
         theirs = authors_runs(logs, folder)
         sup = lambda rs: [r["supervised_steps"] for r in rs if r["success"]]  # noqa: E731
         out[algo] = {"authors_folder": folder, "authors": _stats(theirs), "ours": _stats(ours),
-                     "welch_ours_vs_authors": welch_t_test(sup(ours), sup(theirs))}
+                     "welch_ours_vs_authors": welch_t_test(sup(ours), sup(theirs)),
+                     "welch_ours_vs_paper": _vs_paper(sup(ours), algo)}
     return out
 
 
