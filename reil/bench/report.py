@@ -173,6 +173,14 @@ def predictor_summary(runs: list[dict]) -> dict:
     return out
 
 
+def _welch_rows(runs: list[dict], key: str) -> list[str]:
+    rows = ["| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
+    for t in welch_tests(runs, key):
+        rows.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
+                    f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    return rows
+
+
 def _events_md(runs: list[dict]) -> list[str]:
     ev = events_summary(runs)
     lines = ["Take-overs and falls (mean (std) over successful runs): *forced*, the state left `D_good` (the agent's "
@@ -182,11 +190,8 @@ def _events_md(runs: list[dict]) -> list[str]:
     for a, v in ev.items():
         lines.append(f"| {LABELS.get(a, a)} | " + " | ".join(_fmt_ms(v[f'{k}_mean'], v[f'{k}_std']) for k in EVENTS)
                      + " |")
-    lines += ["", "Welch t-tests on forced take-overs of successful runs:", "",
-              "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
-    for t in welch_tests(runs, "forced_takeovers"):
-        lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
-                     f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    if len(ev) > 1:
+        lines += ["", "Welch t-tests on forced take-overs of successful runs:", "", *_welch_rows(runs, "forced_takeovers")]
     pred = predictor_summary(runs)
     if pred:
         lines += ["", "The critic's take-over predictor (`reil.algorithms.takeover`): precision / recall of \"a "
@@ -257,11 +262,9 @@ def table_md(runs: list[dict], meta: dict) -> str:
               f"{IQM_RESAMPLES:,} resamples, seed {IQM_SEED}).", ""]
     if has_events(runs):
         lines += _events_md(runs)
-    lines += ["Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
-              "| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
-    for t in tests:
-        lines.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
-                     f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+    if tests:
+        lines += ["Welch t-tests (`scipy.stats.ttest_ind(equal_var=False)`) on supervised steps of successful runs:", "",
+                  *_welch_rows(runs, "supervised_steps")]
     if has_events(runs):
         lines += ["", f"Figure `{MISTAKES_FIGURE_FILE}`: cumulative forced take-overs and supervised steps against "
                   "environment steps, median over each algorithm's runs with the interquartile band (a run that has "
