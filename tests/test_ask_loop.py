@@ -124,7 +124,8 @@ def test_reil_ask_through_reil_train_asks_as_the_engine_does(tmp_path):
     from reil.bench import cartpole as bench
     from reil.interaction.train import make_learner, new_run, train
 
-    seed, budget, overrides = 3, 300, {"updates_per_step": 2, "ask_within": 1}
+    # with the cut, the memory shows where the agent asked (`f_demo_next = 1` inside D_good)
+    seed, budget, overrides = 3, 300, {"updates_per_step": 2, "ask_within": 1, "ask_cut": True}
     vec = bench.run_algo("reil-ask", [seed], budget, chunk=budget, overrides=overrides, keep_state=True)
     log = vec["log"]
     active = np.asarray(log.active)[:, 0]

@@ -27,6 +27,8 @@ def test_never_corrected_is_infinite_and_a_nonpositive_value_is_now():
 def test_reil_ask_is_a_variant_and_needs_a_critic():
     c = make_config("reil-ask", "cartpole")
     assert c.ask_within > 0 and c.ask_steps >= 1 and c.critic
+    # the defaults chosen on seeds 100-104 (docs/results/cartpole-ask): no cut at an asked take-over
+    assert (c.ask_within, c.ask_steps, c.ask_cut) == (10, 1, False)
     assert make_config("reil", "cartpole").ask_within == 0  # the paper's ReIL never asks
     with pytest.raises(ValueError, match="ask_within needs a critic"):
         make_config("reil-only-bc", "cartpole", ask_within=5)
@@ -64,7 +66,7 @@ def test_the_step_before_an_asked_takeover_is_cut_as_the_paper_cuts():
     from reil.bench.cartpole import make_protocol
     from reil.protocols.cartpole import env_transition, fresh_env
 
-    p, _ = make_protocol("reil-ask", 50_000)
+    p, _ = make_protocol("reil-ask", 50_000, dict(ask_cut=True))
     env = jax.tree.map(lambda x: x[0], fresh_env(p, np.zeros((1, 4), np.float32)))
     a = jnp.zeros(1)
     _, row, log = env_transition(p, env, a, a, jnp.zeros((2, 1), jnp.float32), jnp.zeros((4, 4), jnp.float32),

@@ -249,9 +249,11 @@ VARIANTS: dict[str, dict] = {
     "hg-dagger-pretrained": dict(critic=False, beta=0.0, sample_from="supervisor", **_PRETRAIN),
     "iarl": dict(reward="iarl", use_omega_int=False, beta=0.0),
     # beyond the paper: the critic proposes a take-over before the mistake (`ask_within`).
-    # Provisional values, to be chosen on seeds 100-104 (never the table's 0-19): with the cut
-    # at asked take-overs (`ask_cut`, the paper's Omega_int) asking fed on itself on seed 100
-    "reil-ask": dict(ask_within=10, ask_steps=10),
+    # Chosen on seeds 100-104 (never the table's 0-19; docs/results/cartpole-ask): asking within
+    # 10 steps for one supervisor step, without the cut, gave 499.2 supervised steps, 28.0 forced
+    # take-overs and 13.0 falls against ReIL's 612.4, 47.2 and 22.8; with the cut (the paper's
+    # Omega_int at asked take-overs too) asking fed on itself: 0 of 5 successes
+    "reil-ask": dict(ask_within=10, ask_steps=1, ask_cut=False),
 }
 ALGORITHMS = tuple(VARIANTS)
 ENV_FAMILIES = tuple(PAPER_HPARAMS)
