@@ -207,3 +207,33 @@ def test_reil_train_asks_on_a_gymnasium_task_outside_the_paper(tmp_path):
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert sum(r["length"] for r in rows) == 400
     assert all("asked_takeovers" in r for r in rows) and sum(r["asked_takeovers"] for r in rows) > 0
+
+
+@pytest.mark.parametrize("ask_cut", [True, False])
+def test_a_recorded_asked_takeover_trains_offline_as_online(tmp_path, ask_cut):
+    """The dataset keeps who asked (`asked` info), so `reil train --offline` stores the same
+    `f_demo_next` as the online learner: the step before an asked take-over is cut only with
+    `ask_cut`. A dataset written without the field reads as never asked."""
+    import h5py
+
+    from reil.cli.offline import memory_from_transitions
+    from reil.data.dataset import DatasetWriter, load_transitions
+
+    env = gym.make("reil/ContinuousCartPole-v0")
+    state = [0.0] * 4
+    ep = run_episode(env, ZeroAgent(1), DGoodSupervisor(_zero), max_steps=9,
+                     reset_options={"low": state, "high": state}, asking=Asking(lambda obs: True, 3))
+    w = DatasetWriter.open(tmp_path / "ds", env, "cartpole")
+    w.append_episode(ep.steps, seed=0)
+    tr = load_transitions(tmp_path / "ds")
+    np.testing.assert_array_equal(tr.asked, [int(s.asked) for s in ep.steps])
+    buf = memory_from_transitions(tr, 20, ask_cut)
+    online = [float(step_to_row(s, ask_cut).f_demo_next) for s in ep.steps]
+    np.testing.assert_array_equal(np.asarray(buf.data.f_demo_next)[:len(ep.steps)], online)
+    assert online[0] == float(ask_cut) and tr.f_demo_next[0] == 1  # the supervisor drives next either way
+
+    with h5py.File(tmp_path / "ds" / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/infos/asked"]  # as a dataset from before the field
+    old = load_transitions(tmp_path / "ds")
+    assert not old.asked.any()
+    np.testing.assert_array_equal(old.f_demo_next, tr.f_demo_next)

@@ -19,6 +19,13 @@ class Flags(NamedTuple):
     omega_mix: object  # where the critic stops bootstrapping
 
 
+def learner_f_demo_next(f_demo_next, asked, ask_cut: bool):
+    """The `f_demo_next` a learner's row stores (reil-ask, `ReILConfig.ask_cut`): with
+    `ask_cut=False` the step before an asked take-over reads as the agent's going on (0), so the
+    critic does not cut there, while who drives next is unchanged. `asked` is 0/1 (or bool)."""
+    return f_demo_next if ask_cut else f_demo_next * (1 - asked)
+
+
 def compute_flags(f_demo, f_demo_next, terminated, *, use_omega_int: bool = True) -> Flags:
     """`Omega_int_t = max(f_demo_{t+1} - f_demo_t, 0)`, `Omega_mix = max(Omega_int, Omega_task)`.
 

@@ -49,10 +49,12 @@ def offline_updates(config, rows: int) -> int:
     return config.epochs_per_episode * math.ceil(rows / config.batch_size)
 
 
-def memory_from_transitions(tr, capacity: int):
-    """A full `ReplayBuffer` holding the dataset's rows in order."""
+def memory_from_transitions(tr, capacity: int, ask_cut: bool = True):
+    """A full `ReplayBuffer` holding the dataset's rows in order; `ask_cut` as online (a step
+    before an asked take-over is cut only with `ask_cut`), read from the dataset's `asked` info."""
     import jax.numpy as jnp
 
+    from reil.algorithms.flags import learner_f_demo_next
     from reil.data.buffer import Batch, ReplayBuffer
 
     n = len(tr)
@@ -66,7 +68,7 @@ def memory_from_transitions(tr, capacity: int):
 
     data = Batch(obs=pad(tr.obs.reshape(n, -1)), action=pad(tr.action), r_task=pad(tr.r_task),
                  next_obs=pad(tr.next_obs.reshape(n, -1)), terminated=pad(tr.terminated), f_demo=pad(tr.f_demo),
-                 f_demo_next=pad(tr.f_demo_next))
+                 f_demo_next=pad(learner_f_demo_next(tr.f_demo_next, tr.asked, ask_cut)))
     demo = np.flatnonzero(tr.f_demo > 0).astype(np.int32)
     demo_idx = np.zeros(capacity, np.int32)
     demo_idx[:len(demo)] = demo
@@ -120,7 +122,7 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
                               "offline": {"dataset": str(dataset), "episodes": tr.episodes, "rows": len(tr),
                                           "updates": n_updates, "intervention_infos": bool(tr.intervention)}})
     online = OnlineLearner(learner, seed)
-    buffer = memory_from_transitions(tr, config.buffer_capacity)
+    buffer = memory_from_transitions(tr, config.buffer_capacity, config.ask_cut)
     state = online.state
     t0 = time.perf_counter()
     if config.pretrain_updates:

@@ -26,7 +26,9 @@ made a valid name, with `-v0` unless it ends in a version (`MinariDataset.spec` 
   agent_action[t]  the agent's proposal at s_t, on every step (NaN at t = T)
   label[t]         the supervisor's desired action at s_t (NaN where none, and at t = T)
   f_s[t]           the supervisor's task-end signal on reaching s_t (f_s[0] = 0)
-so step t's `f_demo_next` is `f_demo[t+1]` and its `f_s` is `f_s[t+1]`.
+  asked[t]         1 where the take-over starting at s_t was the agent's ask (reil-ask), else 0
+                   (asked[0] = 0); a dataset written before this field reads as never asked
+so step t's `f_demo_next` is `f_demo[t+1]`, its `f_s` is `f_s[t+1]` and its `asked` is `asked[t+1]`.
 
 Crash safety: each episode is written into a copy of the HDF5 file which then replaces the
 original (`reil.data.atomic.replacing`: fsync, rename; a failed write removes the copy), and
@@ -55,7 +57,8 @@ from reil.data.atomic import atomic_write, make_dir, replacing
 FORMAT = "reil-iil-v1"
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
-INFO_FIELDS = ("f_demo", "agent_action", "label", "f_s")
+INFO_FIELDS = ("f_demo", "agent_action", "label", "f_s")  # required of a reil dataset
+OPTIONAL_INFO_FIELDS = ("asked",)  # written always, read when there (older datasets lack them)
 # Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), version required
 _ID_RE = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?-v\d+$")
 SUPERVISOR_KINDS = ("person", "expert", "python", "none")
@@ -253,7 +256,7 @@ class DatasetWriter:
             "algorithm_name": "reil interaction loop", "description": description or f"reil {task} interaction data",
             "author": [], "requirements": ["reil"],  # the `reil/...` environments are reil's
             "reil": {"format": FORMAT, "task": task, "env_id": env_spec.id if env_spec is not None else None,
-                     "info_fields": list(INFO_FIELDS), "sources": []},
+                     "info_fields": list(INFO_FIELDS + OPTIONAL_INFO_FIELDS), "sources": []},
         }
         if env_spec is not None:
             try:
@@ -345,7 +348,7 @@ class DatasetWriter:
             raise ValueError("an episode needs at least one step")
         extra = {k: np.asarray(v) for k, v in (infos or {}).items()}
         for k, v in extra.items():
-            if k in INFO_FIELDS or v.ndim == 0 or v.shape[0] != len(steps) + 1:
+            if k in INFO_FIELDS + OPTIONAL_INFO_FIELDS or v.ndim == 0 or v.shape[0] != len(steps) + 1:
                 raise ValueError(f"info {k!r}: a field beside {', '.join(INFO_FIELDS)} with {len(steps) + 1} rows")
         source = source or self.source or self.begin_source(None, algorithm=None, seed=None)
         ep = episode_arrays(steps, self.action_space.shape)
@@ -365,7 +368,7 @@ class DatasetWriter:
                 for k in ("observations", "actions", "rewards", "terminations", "truncations"):
                     g.create_dataset(k, data=ep[k])
                 group = g.create_group("infos")
-                for k in INFO_FIELDS:
+                for k in INFO_FIELDS + OPTIONAL_INFO_FIELDS:
                     group.create_dataset(k, data=ep["infos"][k])
                 for k, v in extra.items():
                     group.create_dataset(k, data=v)
@@ -430,13 +433,14 @@ def episode_arrays(steps: Sequence, act_shape: tuple) -> dict:
     label = np.stack([nan if s.label is None else np.asarray(s.label, np.float32).reshape(act_shape) for s in steps] + [nan])
     f_demo = np.array([s.f_demo for s in steps] + [steps[-1].f_demo_next], np.int8)
     f_s = np.array([0] + [int(s.f_s) for s in steps], np.int8)
+    asked = np.array([0] + [int(getattr(s, "asked", False)) for s in steps], np.int8)
     return {
         "observations": obs,
         "actions": np.stack([np.asarray(s.action, np.float32).reshape(act_shape) for s in steps]),
         "rewards": np.array([s.r_task for s in steps], np.float64),
         "terminations": np.array([s.terminated for s in steps], bool),
         "truncations": np.array([s.truncated for s in steps], bool),
-        "infos": {"f_demo": f_demo, "agent_action": agent, "label": label, "f_s": f_s},
+        "infos": {"f_demo": f_demo, "agent_action": agent, "label": label, "f_s": f_s, "asked": asked},
     }
 
 
@@ -461,6 +465,12 @@ class Transitions:
     intervention: bool = True
     """False: a plain Minari dataset without reil's step infos, read as all-supervisor rows
     (`f_demo` = 1 everywhere, `f_s` 0, no agent proposals or labels: NaN)."""
+    asked: np.ndarray | None = None
+    """1 where the step's next take-over was the agent's ask (reil-ask); None reads as all 0."""
+
+    def __post_init__(self):
+        if self.asked is None:
+            self.asked = np.zeros(len(self.r_task), np.int8)
 
     def __len__(self) -> int:
         return int(self.r_task.shape[0])
@@ -541,7 +551,7 @@ def _reil_transitions(loc: DatasetLocation, meta: dict, r: dict) -> Transitions:
     if not episodes:
         raise DatasetError(f"dataset {loc.dataset_id!r} has no episodes")
     cols: dict[str, list] = {k: [] for k in ("obs", "action", "r_task", "next_obs", "terminated", "truncated",
-                                              "f_demo", "f_demo_next", "f_s", "agent_action", "label")}
+                                              "f_demo", "f_demo_next", "f_s", "agent_action", "label", "asked")}
     for ep in episodes:
         infos = ep.infos or {}
         missing = [k for k in INFO_FIELDS if k not in infos]
@@ -561,6 +571,10 @@ def _reil_transitions(loc: DatasetLocation, meta: dict, r: dict) -> Transitions:
         cols["f_demo"].append(f_demo[:-1])
         cols["f_demo_next"].append(f_demo[1:])
         cols["f_s"].append(np.asarray(infos["f_s"])[1:])
+        asked = np.asarray(infos["asked"], np.int8) if "asked" in infos else np.zeros(T + 1, np.int8)
+        if asked.shape[0] != T + 1:
+            raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} has inconsistent lengths")
+        cols["asked"].append(asked[1:])
         cols["agent_action"].append(np.asarray(infos["agent_action"], np.float32)[:-1].reshape(T, -1))
         cols["label"].append(np.asarray(infos["label"], np.float32)[:-1].reshape(T, -1))
     out = {k: np.concatenate(v) for k, v in cols.items()}

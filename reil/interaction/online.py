@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reil.algorithms.flags import learner_f_demo_next
 from reil.algorithms.reil import Learner, LearnerState
 from reil.algorithms.takeover import takeover_near
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
@@ -49,7 +50,7 @@ def step_to_row(step: Step, ask_cut: bool = True) -> Batch:
     before an asked take-over keeps `f_demo_next = 0`, so the critic sees no cut there (the
     engine's row does the same), while who drives next is unchanged."""
     f = np.float32
-    f_demo_next = 0 if step.asked and not ask_cut else step.f_demo_next
+    f_demo_next = learner_f_demo_next(step.f_demo_next, int(step.asked), ask_cut)
     return Batch(
         obs=np.asarray(step.obs, f).reshape(-1), action=np.asarray(step.action, f).reshape(-1),
         r_task=f(step.r_task), next_obs=np.asarray(step.next_obs, f).reshape(-1),

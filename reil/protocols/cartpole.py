@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reil.algorithms.flags import learner_f_demo_next
 from reil.algorithms.reil import Learner, LearnerState
 from reil.algorithms.takeover import takeover_near
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
@@ -180,7 +181,7 @@ def env_transition(p: Protocol, env: EnvCarry, agent_action, expert_action, nois
         r_task = jnp.where(limit, jnp.asarray(R_TASK * (1.0 - AUTHORS_ENV_GAMMA), f32), r_task)
         stored_terminal = terminated | limit
     # `ask_cut=False`: the learner sees an asked take-over's first step as the agent's, so no cut
-    seen_next = jnp.where(asked & ~last, 0, f_demo_next) if not p.config.ask_cut else f_demo_next
+    seen_next = learner_f_demo_next(f_demo_next, (asked & ~last).astype(f_demo_next.dtype), p.config.ask_cut)
     row = Batch(obs=env.obs, action=executed, r_task=r_task, next_obs=next_obs, terminated=stored_terminal.astype(f32),
                 f_demo=f_demo.astype(f32), f_demo_next=seen_next.astype(f32))
 
