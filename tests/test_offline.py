@@ -24,8 +24,11 @@ def test_record_then_offline_training_gives_a_checkpoint_that_eval_runs(tmp_path
     assert tr.episodes == 3
 
     run = tmp_path / "off"
+    capsys.readouterr()
     assert main(["train", "--offline", ds, "--run-dir", str(run), "--set", "updates_per_step=2", "--no-progress"]) == 0
     rd = RunDir.open(run)
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert f"| {2 * len(tr)} updates |" in line and "updates/s)" in line  # the summary says the rate
     assert rd.run["offline"]["rows"] == len(tr) and rd.run["offline"]["updates"] == 2 * len(tr)
     _, counters = rd.load_checkpoint(_template(rd))
     assert counters["env_steps"] == len(tr) and counters["supervised_steps"] == int(tr.f_demo.sum())
@@ -126,3 +129,18 @@ def test_a_plain_dataset_whose_spaces_do_not_fit_the_task_is_refused_in_one_line
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and says in err and "Traceback" not in err
         assert not (tmp_path / "r").exists()
+
+
+def test_the_progress_bar_counts_its_unit_to_the_total(capsys):
+    from reil.interaction.progress import ProgressBar
+
+    bar = ProgressBar(2000, "updates", description="offline cartpole reil")
+    for done in (1000, 2000):
+        bar.update(done)
+    bar.close()
+    out = capsys.readouterr().out
+    assert "offline cartpole reil" in out and "2000/2000" in out and "updates" in out
+    quiet = ProgressBar(10, "updates", enabled=False)
+    quiet.update(10)
+    quiet.close()
+    assert capsys.readouterr().out == ""

@@ -84,6 +84,7 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
     from reil.data.dataset import DatasetError, load_transitions
     from reil.data.rundir import RunDir
     from reil.interaction.online import OnlineLearner
+    from reil.interaction.progress import ProgressBar
     from reil.interaction.seeding import offline_key, pretrain_key
     from reil.interaction.train import default_run_dir, make_learner
     from reil.tasks import TASKS
@@ -130,20 +131,21 @@ def train_offline(dataset, algo: str = "reil", seed: int = 0, run_dir=None, over
                                        config.pretrain_updates)
     done = 0
     key = offline_key(seed)
+    # the first chunk compiles the update (10-30 s on a laptop core) before the bar moves
+    bar = ProgressBar(n_updates, "updates", enabled=progress, description="compiling the learner")
     while done < n_updates:
         n = min(CHUNK, n_updates - done)
         state, metrics = learner.train(state, buffer, jax.random.fold_in(key, done), n)
         done += n
         m = {k: float(v) for k, v in metrics.items()}
         if not all(math.isfinite(v) for v in m.values()):
+            bar.close()
             rd.close()
             raise UserError(f"a loss became NaN/inf after {done} offline updates; training stopped")
         rd.append_metrics({"updates": done, "wall_time_s": time.perf_counter() - t0, **m})
         rd.log_scalars(m, done)
-        if progress:
-            print(f"\rupdates {done}/{n_updates}", end="", flush=True)
-    if progress:
-        print()
+        bar.update(done, f"offline {task.name} {algo}")
+    bar.close()
     counters = {"episodes": tr.episodes, "env_steps": len(tr), "supervised_steps": int(tr.f_demo.sum()),
                 "wall_time_s": time.perf_counter() - t0, "success": False, "pretrain_steps": 0,
                 "offline_updates": done}
@@ -225,8 +227,10 @@ def run_offline(args) -> int:
                               progress=not args.no_progress, transitions=tr)
         except DatasetError as e:
             raise UserError(str(e)) from None
+    rate = s["updates"] / s["wall_time_s"] if s["wall_time_s"] > 0 else 0.0
     print(f"offline {s['task']} {s['algo']} seed {s['seed']}: {s['rows']} rows from {s['episodes']} episodes "
-          f"({s['supervised_steps']} supervised) | {s['updates']} updates | {s['wall_time_s']:.1f} s | "
+          f"({s['supervised_steps']} supervised) | {s['updates']} updates | {s['wall_time_s']:.1f} s "
+          f"({rate:,.0f} updates/s) | "
           f"run directory {s['run_dir']}")
     return 0
 

@@ -27,6 +27,7 @@ from reil.data.rundir import RunDir
 from reil.errors import ALGO_KEY
 from reil.interaction.loop import run_episode
 from reil.interaction.online import OnlineLearner, TrainingDiverged, check_loop_config
+from reil.interaction.progress import ProgressBar
 from reil.interaction.seeding import DEMO_EPISODE_OFFSET, StepNoise, demo_episode_seed, episode_seed
 from reil.metrics.episode import agent_segment_lengths, cartpole_success
 from reil.supervisors.base import AlwaysInControl, Supervisor
@@ -346,36 +347,25 @@ def _to_device(tree):
 
 
 class _Progress:
-    """A rich progress bar over the environment-step budget (quiet when disabled)."""
+    """The run's bar over the environment-step budget, moved every 100 steps and at episode ends."""
 
     def __init__(self, total: int, enabled: bool, initial: int = 0):
-        self.enabled = enabled
+        self.bar = ProgressBar(total, "env steps", enabled=enabled, completed=initial, description="episode 0")
+        self.done = initial
         self._pending = 0
-        self._sup = 0
-        if not enabled:
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                          TextColumn("env steps"), TimeElapsedColumn(), transient=False)
-        self.p.start()
-        self.task = self.p.add_task("episode 0", total=total, completed=initial)
 
     def advance(self, f_demo: int) -> None:
-        if not self.enabled:
-            return
         self._pending += 1
         if self._pending >= 100:
-            self.p.advance(self.task, self._pending)
-            self._pending = 0
+            self._flush()
+
+    def _flush(self, description: str | None = None) -> None:
+        self.done += self._pending
+        self._pending = 0
+        self.bar.update(self.done, description)
 
     def episode_done(self, c: dict) -> None:
-        if not self.enabled:
-            return
-        self.p.advance(self.task, self._pending)
-        self._pending = 0
-        self.p.update(self.task, description=f"episode {c['episodes']} | supervised {c['supervised_steps']}")
+        self._flush(f"episode {c['episodes']} | supervised {c['supervised_steps']}")
 
     def close(self) -> None:
-        if self.enabled:
-            self.p.stop()
+        self.bar.close()

@@ -42,6 +42,7 @@ from reil.algorithms.takeover import takeover_near
 from reil.data.buffer import Batch, ReplayBuffer, buffer_add, buffer_init
 from reil.envs.cartpole import MAX_EPISODE_STEPS, R_TASK, RESET_BOUND, cartpole_failed, cartpole_step
 from reil.interaction.loop import exploration_gain, exploration_offset
+from reil.interaction.progress import ProgressBar
 from reil.interaction.seeding import DEMO_EPISODE_OFFSET, episode_seed, learner_key, noise_table, pretrain_key
 from reil.metrics.episode import mean_segment_threshold
 from reil.models.mlp import Actor
@@ -734,28 +735,18 @@ class _Book:
 
 
 class _Bar:
-    """A rich progress bar over the environment-step budget, moved after every chunk."""
+    """The run's bar over the environment-step budget, moved after every chunk."""
 
     def __init__(self, total: int, enabled: bool, counters: dict):
-        self.p = None
-        if not enabled:
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("env steps"),
-                          TimeElapsedColumn(), transient=False)
-        self.p.start()
         # the first chunk compiles the engine (10-30 s on a laptop core) before any step moves
-        self.task = self.p.add_task("compiling the learner", total=total, completed=_steps(counters))
+        self.bar = ProgressBar(total, "env steps", enabled=enabled, completed=_steps(counters),
+                               description="compiling the learner")
 
     def update(self, c: dict) -> None:
-        if self.p is not None:
-            self.p.update(self.task, completed=_steps(c),
-                          description=f"episode {c['episodes']} | supervised {c['supervised_steps']}")
+        self.bar.update(_steps(c), f"episode {c['episodes']} | supervised {c['supervised_steps']}")
 
     def close(self) -> None:
-        if self.p is not None:
-            self.p.stop()
+        self.bar.close()
 
 
 def _steps(c: dict) -> int:
