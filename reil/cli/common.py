@@ -36,6 +36,21 @@ def add_config_option(p) -> None:
                         "--set wins over it")
 
 
+def add_session_options(p, *, dataset: str, run_dir: str, set_help: str) -> None:
+    """The options of a session a person supervises and records (`reil teleop`, `reil robot`):
+    the dataset appended to, the learner's run directory, its algorithm, seed and fields."""
+    from reil.algorithms.config import ALGORITHMS
+
+    p.add_argument("--dataset", default=None, help=f"Minari dataset id or path (default {dataset}); appended")
+    p.add_argument("--run-dir", default=None, help=f"learner run directory (default {run_dir}; an existing one "
+                                                   f"is resumed)")
+    p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help=set_help)
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="a JSON or YAML mapping of the same fields (`reil config show`); --set wins over it")
+
+
 def add_profile_option(p) -> None:
     """`--profile NAME` (`reil.algorithms.config.PROFILES`): config fields set before `--config`
     and `--set`. None when not given, so that `--resume` can refuse it."""

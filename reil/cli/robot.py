@@ -20,7 +20,7 @@ ROBOT_DEFAULTS = {"image_topic": "/camera/image_raw", "cmd_vel_topic": "/cmd_vel
 
 
 def add_parser(sub) -> None:
-    from reil.algorithms.config import ALGORITHMS
+    from reil.cli.common import add_session_options
     from reil.cli.teleop import add_nav_learner_args
 
     p = sub.add_parser("robot", help="supervise the agent on a real robot (ROS 2)")
@@ -29,14 +29,8 @@ def add_parser(sub) -> None:
     q = middleware.add_parser("ros2", help="a ROS 2 robot: camera, /cmd_vel, /joy (docs/robots.md)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     q.add_argument("--task", choices=("oa", "th"), default="oa", help="navigation task")
-    q.add_argument("--dataset", default=None, help="Minari dataset id or path (default reil/nav-TASK-robot-v0); appended")
-    q.add_argument("--run-dir", default=None, help="learner run directory (default runs/robot-nav-TASK-ALGO-sSEED; "
-                                                   "an existing one is resumed)")
-    q.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a navigation setting or config field")
-    q.add_argument("--config", metavar="FILE", default=None,
-                   help="a JSON or YAML mapping of the same fields (`reil config show`); --set wins over it")
+    add_session_options(q, dataset="reil/nav-TASK-robot-v0", run_dir="runs/robot-nav-TASK-ALGO-sSEED",
+                        set_help="override a navigation setting or config field")
     q.add_argument("--episodes", type=int, default=None, help="stop after this many episodes (default: until the "
                                                               "joystick's quit button or Ctrl-C)")
     q.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps (default: the "

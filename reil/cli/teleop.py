@@ -31,21 +31,14 @@ MIN_WINDOW = (480, 240)
 
 
 def add_parser(sub) -> None:
-    from reil.algorithms.config import ALGORITHMS
+    from reil.cli.common import add_session_options
 
     p = sub.add_parser("teleop", help="supervise the agent yourself (keyboard or gamepad)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("env", choices=["cartpole", "nav"])
     p.add_argument("--task", choices=("oa", "th"), default="oa", help="navigation task")
-    p.add_argument("--dataset", default=None, help="Minari dataset id or path (default reil/ENV-teleop-v0); appended")
-    p.add_argument("--run-dir", default=None, help="learner run directory (default runs/teleop-ENV-ALGO-sSEED; "
-                                                   "an existing one is resumed)")
-    p.add_argument("--algo", default="reil", help=f"algorithm: {', '.join(ALGORITHMS)}")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a config field (navigation: any NavSettings or ReILConfig field)")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="a JSON or YAML mapping of the same fields (`reil config show`); --set wins over it")
+    add_session_options(p, dataset="reil/ENV-teleop-v0", run_dir="runs/teleop-ENV-ALGO-sSEED",
+                        set_help="override a config field (navigation: any NavSettings or ReILConfig field)")
     p.add_argument("--train", choices=["background", "step"], default="background",
                    help="learner updates in a background thread, or U/S updates inside every step")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor (0.5 = half speed)")
