@@ -109,9 +109,11 @@ def test_take_over_counts_give_their_table_tests_predictor_scores_and_figure(tmp
     assert pr["late"]["precision"] is None and pr["late"]["recall"] == 0.0
     assert pr["all"]["precision"] == pytest.approx(4 / 6) and pr["all"]["recall"] == pytest.approx(4 / 7)
     assert "hg-dagger" not in res["predictor"] and res["welch_tests_forced"][0]["n_b"] == 2
+    # falls and asks: reil's successful runs 1, 0, 0 against hg-dagger's constant 0: t = (1/3) / (sd / sqrt 3) = 1
+    assert res["welch_tests_falls"][0]["t"] == pytest.approx(1.0) == res["welch_tests_asked"][0]["t"]
     assert (tmp_path / report.MISTAKES_FIGURE_FILE).read_bytes()[:8] == PNG
     table = (tmp_path / report.TABLE_FILE).read_text()
-    assert "| ReIL | 10 | 0.50 / 1.00 |" in table and "forced take-overs" in table
+    assert "| ReIL | 10 | 0.50 / 1.00 |" in table and "Welch t-tests on falls" in table
 
 
 def _nav_episode(i, length, supervised, success):

@@ -191,7 +191,9 @@ def _events_md(runs: list[dict]) -> list[str]:
         lines.append(f"| {LABELS.get(a, a)} | " + " | ".join(_fmt_ms(v[f'{k}_mean'], v[f'{k}_std']) for k in EVENTS)
                      + " |")
     if len(ev) > 1:
-        lines += ["", "Welch t-tests on forced take-overs of successful runs:", "", *_welch_rows(runs, "forced_takeovers")]
+        for k, what in zip(EVENTS, ("forced take-overs", "asked take-overs", "falls")):
+            lines += ["", f"Welch t-tests on {what} of successful runs (none where both sides are constant):", "",
+                      *_welch_rows(runs, k)]
     pred = predictor_summary(runs)
     if pred:
         lines += ["", "The critic's take-over predictor (`reil.algorithms.takeover`): precision / recall of \"a "
@@ -332,7 +334,8 @@ def write_all(out: Path, runs: list[dict], meta: dict) -> list[str]:
     results = {"meta": meta, "summary": summary(runs), "welch_tests": welch_tests(runs), "runs": runs}
     if has_events(runs):  # the take-over counts and the predictor's scores (issue #28's columns)
         results.update(events=events_summary(runs), welch_tests_forced=welch_tests(runs, "forced_takeovers"),
-                       predictor=predictor_summary(runs))
+                       welch_tests_asked=welch_tests(runs, "asked_takeovers"),
+                       welch_tests_falls=welch_tests(runs, "falls"), predictor=predictor_summary(runs))
     paths = [out / RESULTS_FILE, out / TABLE_FILE, out / FIGURE_FILE]
     # atomic: the files are rewritten after every algorithm of a multi-hour table, and a crash
     # during a rewrite must not take the finished algorithms with it
