@@ -94,3 +94,22 @@ def test_welch_t_test_with_a_constant_sample_is_defined_and_quiet():
     assert 0.0 < out["p"] < 0.01
     assert welch_t_test([3.0, 3.0], [3.0, 3.0]) == {"t": None, "p": None}  # both constant: undefined
     assert welch_t_test([1.0, float("nan")], [2.0, 3.0]) == {"t": None, "p": None}  # one value left
+
+
+def test_welch_difference_is_the_mean_difference_with_the_welch_interval():
+    from scipy import stats
+
+    from reil.metrics.stats import welch_difference
+
+    a = np.array([35.1, 36.0, 34.8, 35.6, 35.9])
+    b = np.array([40.2, 38.1, 43.0, 41.7])
+    out = welch_difference(a, b)
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))  # Welch-Satterthwaite
+    half = stats.t.ppf(0.975, df) * math.sqrt(va + vb)
+    d = a.mean() - b.mean()
+    assert out["diff"] == pytest.approx(d)
+    assert out["ci"] == pytest.approx([d - half, d + half])
+    assert welch_difference([3.0, 3.0], [3.0, 3.0]) == {"diff": None, "ci": None}
+    one = welch_difference([1.0, 2.0, 3.0], [5.0] * 4)  # one constant side: the other's variance alone
+    assert one["ci"][0] < -3.0 < one["ci"][1]

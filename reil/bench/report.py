@@ -116,14 +116,17 @@ def summary(runs: list[dict]) -> dict:
 
 def welch_tests(runs: list[dict], key: str = "supervised_steps") -> list[dict]:
     """Welch's t-test (unequal variances) between every pair of algorithms on `key` of their
-    successful runs; `None` where a side has fewer than two successes."""
-    from reil.metrics.stats import welch_t_test
+    successful runs, with `diff` = mean A - mean B and its 95% Welch interval; `None` where a side
+    has fewer than two successes."""
+    from reil.metrics.stats import welch_difference, welch_t_test
 
     algos = _algos(runs)
     sup = {a: [r[key] for r in runs if r["algo"] == a and r["success"]] for a in algos}
     out = []
     for a, b in itertools.combinations(algos, 2):
-        out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), **welch_t_test(sup[a], sup[b])})
+        d = welch_difference(sup[a], sup[b])
+        out.append({"a": a, "b": b, "n_a": len(sup[a]), "n_b": len(sup[b]), **welch_t_test(sup[a], sup[b]),
+                    "diff": _round(d["diff"]), "diff_ci95": None if d["ci"] is None else [_round(v) for v in d["ci"]]})
     return out
 
 
@@ -174,10 +177,12 @@ def predictor_summary(runs: list[dict]) -> dict:
 
 
 def _welch_rows(runs: list[dict], key: str) -> list[str]:
-    rows = ["| A | B | n A | n B | t | p |", "|---|---|---|---|---|---|"]
+    rows = ["| A | B | n A | n B | mean A - mean B [95% CI] | t | p |", "|---|---|---|---|---|---|---|"]
     for t in welch_tests(runs, key):
+        ci = t.get("diff_ci95")
+        diff = "-" if ci is None else f"{_fmt(t['diff'])} [{_fmt(ci[0])}, {_fmt(ci[1])}]"
         rows.append(f"| {LABELS.get(t['a'], t['a'])} | {LABELS.get(t['b'], t['b'])} | {t['n_a']} | {t['n_b']} "
-                    f"| {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
+                    f"| {diff} | {_fmt(t['t'], 3)} | {_fmt(t['p'], 4)} |")
     return rows
 
 

@@ -27,3 +27,20 @@ def welch_t_test(a: Sequence[float], b: Sequence[float]) -> dict[str, float | No
             warnings.filterwarnings("ignore", message="Precision loss occurred", category=RuntimeWarning)
         res = stats.ttest_ind(x, y, equal_var=False)
     return {k: (float(v) if math.isfinite(float(v)) else None) for k, v in (("t", res.statistic), ("p", res.pvalue))}
+
+
+def welch_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> dict[str, object]:
+    """`mean(a) - mean(b)` and its Welch confidence interval (Welch-Satterthwaite degrees of
+    freedom), NaNs dropped: what "no more than" rests on, where a p-value only says "different".
+    None where `welch_t_test` is undefined."""
+    from scipy import stats
+
+    x = np.asarray(a, dtype=np.float64)
+    y = np.asarray(b, dtype=np.float64)
+    x, y = x[~np.isnan(x)], y[~np.isnan(y)]
+    if len(x) < 2 or len(y) < 2 or (np.ptp(x) == 0 and np.ptp(y) == 0):
+        return {"diff": None, "ci": None}
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.filterwarnings("ignore", message="Precision loss occurred", category=RuntimeWarning)
+        ci = stats.ttest_ind(x, y, equal_var=False).confidence_interval(confidence)
+    return {"diff": float(x.mean() - y.mean()), "ci": [float(ci.low), float(ci.high)]}
