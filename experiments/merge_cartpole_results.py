@@ -41,6 +41,9 @@ def main(argv: list[str]) -> int:
             "seeds_per_algo": {a: len(p["seeds"]) for p in parts for a in p["algos"]},
             "merged_from": [str(d) for d in dirs]}
     meta.pop("jobs", None)  # the parts' own; the merged table was not one invocation
+    # complete: every merged algorithm has a run for each of its seeds (a part stopped before an
+    # algorithm that another part ran is not an incomplete table)
+    meta["complete"] = all(sum(r["algo"] == a for r in runs) == n for a, n in meta["seeds_per_algo"].items())
     out.mkdir(parents=True, exist_ok=True)
     for p in report.write_all(out, runs, meta):
         print(p)
