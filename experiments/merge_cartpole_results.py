@@ -13,6 +13,14 @@ from reil.bench.cartpole import setting_default
 from reil.supervisors.cartpole import expert_key
 
 
+def _asked_algos(meta: dict) -> list[str]:
+    """The algorithms a part's command line asked for (`--algos`), else those it finished."""
+    argv = meta.get("argv") or []
+    if "--algos" in argv[:-1]:
+        return [a for a in argv[argv.index("--algos") + 1].split(",") if a]
+    return list(meta["algos"])
+
+
 def main(argv: list[str]) -> int:
     if len(argv) < 3:
         print(__doc__.strip(), file=sys.stderr)
@@ -41,9 +49,11 @@ def main(argv: list[str]) -> int:
             "seeds_per_algo": {a: len(p["seeds"]) for p in parts for a in p["algos"]},
             "merged_from": [str(d) for d in dirs]}
     meta.pop("jobs", None)  # the parts' own; the merged table was not one invocation
-    # complete: every merged algorithm has a run for each of its seeds (a part stopped before an
-    # algorithm that another part ran is not an incomplete table)
-    meta["complete"] = all(sum(r["algo"] == a for r in runs) == n for a, n in meta["seeds_per_algo"].items())
+    # complete: every algorithm a part's command asked for has a run for each seed (a part stopped
+    # before an algorithm that another part ran does not make the table incomplete)
+    asked = {a for p in parts for a in _asked_algos(p)}
+    meta["complete"] = all(sum(r["algo"] == a for r in runs) == len(p["seeds"])
+                           for p in parts for a in asked if a in p["algos"]) and asked <= set(meta["seeds_per_algo"])
     out.mkdir(parents=True, exist_ok=True)
     for p in report.write_all(out, runs, meta):
         print(p)
