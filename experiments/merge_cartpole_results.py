@@ -52,8 +52,7 @@ def main(argv: list[str]) -> int:
     # complete: every algorithm a part's command asked for has a run for each seed (a part stopped
     # before an algorithm that another part ran does not make the table incomplete)
     asked = {a for p in parts for a in _asked_algos(p)}
-    meta["complete"] = all(sum(r["algo"] == a for r in runs) == len(p["seeds"])
-                           for p in parts for a in asked if a in p["algos"]) and asked <= set(meta["seeds_per_algo"])
+    meta["complete"] = all(sum(r["algo"] == a for r in runs) == meta["seeds_per_algo"].get(a, -1) for a in asked)
     out.mkdir(parents=True, exist_ok=True)
     for p in report.write_all(out, runs, meta):
         print(p)

@@ -59,6 +59,7 @@ MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
 INFO_FIELDS = ("f_demo", "agent_action", "label", "f_s")  # required of a reil dataset
 OPTIONAL_INFO_FIELDS = ("asked",)  # written always, read when there (older datasets lack them)
+WRITTEN_INFO_FIELDS = INFO_FIELDS + OPTIONAL_INFO_FIELDS
 # Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), version required
 _ID_RE = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?-v\d+$")
 SUPERVISOR_KINDS = ("person", "expert", "python", "none")
@@ -256,7 +257,7 @@ class DatasetWriter:
             "algorithm_name": "reil interaction loop", "description": description or f"reil {task} interaction data",
             "author": [], "requirements": ["reil"],  # the `reil/...` environments are reil's
             "reil": {"format": FORMAT, "task": task, "env_id": env_spec.id if env_spec is not None else None,
-                     "info_fields": list(INFO_FIELDS + OPTIONAL_INFO_FIELDS), "sources": []},
+                     "info_fields": list(WRITTEN_INFO_FIELDS), "sources": []},
         }
         if env_spec is not None:
             try:
@@ -348,8 +349,8 @@ class DatasetWriter:
             raise ValueError("an episode needs at least one step")
         extra = {k: np.asarray(v) for k, v in (infos or {}).items()}
         for k, v in extra.items():
-            if k in INFO_FIELDS + OPTIONAL_INFO_FIELDS or v.ndim == 0 or v.shape[0] != len(steps) + 1:
-                raise ValueError(f"info {k!r}: a field beside {', '.join(INFO_FIELDS)} with {len(steps) + 1} rows")
+            if k in WRITTEN_INFO_FIELDS or v.ndim == 0 or v.shape[0] != len(steps) + 1:
+                raise ValueError(f"info {k!r}: a field beside {', '.join(WRITTEN_INFO_FIELDS)} with {len(steps) + 1} rows")
         source = source or self.source or self.begin_source(None, algorithm=None, seed=None)
         ep = episode_arrays(steps, self.action_space.shape)
         if truncate_last and not (ep["terminations"][-1] or ep["truncations"][-1]):
@@ -368,7 +369,7 @@ class DatasetWriter:
                 for k in ("observations", "actions", "rewards", "terminations", "truncations"):
                     g.create_dataset(k, data=ep[k])
                 group = g.create_group("infos")
-                for k in INFO_FIELDS + OPTIONAL_INFO_FIELDS:
+                for k in WRITTEN_INFO_FIELDS:
                     group.create_dataset(k, data=ep["infos"][k])
                 for k, v in extra.items():
                     group.create_dataset(k, data=v)
@@ -433,7 +434,7 @@ def episode_arrays(steps: Sequence, act_shape: tuple) -> dict:
     label = np.stack([nan if s.label is None else np.asarray(s.label, np.float32).reshape(act_shape) for s in steps] + [nan])
     f_demo = np.array([s.f_demo for s in steps] + [steps[-1].f_demo_next], np.int8)
     f_s = np.array([0] + [int(s.f_s) for s in steps], np.int8)
-    asked = np.array([0] + [int(getattr(s, "asked", False)) for s in steps], np.int8)
+    asked = np.array([0] + [int(s.asked) for s in steps], np.int8)
     return {
         "observations": obs,
         "actions": np.stack([np.asarray(s.action, np.float32).reshape(act_shape) for s in steps]),
@@ -559,7 +560,8 @@ def _reil_transitions(loc: DatasetLocation, meta: dict, r: dict) -> Transitions:
             raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} lacks infos {', '.join(missing)}")
         T = len(ep.rewards)
         o = np.asarray(ep.observations)
-        if o.shape[0] != T + 1 or any(np.shape(infos[k])[0] != T + 1 for k in INFO_FIELDS):
+        asked = np.asarray(infos["asked"], np.int8) if "asked" in infos else np.zeros(T + 1, np.int8)
+        if o.shape[0] != T + 1 or asked.shape[0] != T + 1 or any(np.shape(infos[k])[0] != T + 1 for k in INFO_FIELDS):
             raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} has inconsistent lengths")
         f_demo = np.asarray(infos["f_demo"])
         cols["obs"].append(o[:-1])
@@ -571,9 +573,6 @@ def _reil_transitions(loc: DatasetLocation, meta: dict, r: dict) -> Transitions:
         cols["f_demo"].append(f_demo[:-1])
         cols["f_demo_next"].append(f_demo[1:])
         cols["f_s"].append(np.asarray(infos["f_s"])[1:])
-        asked = np.asarray(infos["asked"], np.int8) if "asked" in infos else np.zeros(T + 1, np.int8)
-        if asked.shape[0] != T + 1:
-            raise DatasetError(f"dataset {loc.dataset_id!r} episode {ep.id} has inconsistent lengths")
         cols["asked"].append(asked[1:])
         cols["agent_action"].append(np.asarray(infos["agent_action"], np.float32)[:-1].reshape(T, -1))
         cols["label"].append(np.asarray(infos["label"], np.float32)[:-1].reshape(T, -1))
