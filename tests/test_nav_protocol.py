@@ -265,13 +265,30 @@ def _tiny_bench_args(*extra):
                          "--no-progress", "--no-figures", *extra])
 
 
-def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_without_acting_again(tmp_path):
+@pytest.fixture(scope="module")
+def one_process_benches(tmp_path_factory):
+    """`reil bench nav` of ReIL, then of HG-DAgger, in this process (`{algo: out folder}`): read by
+    the side-by-side test, copied by the test that resumes and corrupts them (each pair of runs
+    costs the suite most of a minute)."""
+    from reil.bench import nav
+
+    base = tmp_path_factory.mktemp("bench-nav")
+    for algo in ("reil", "hg-dagger"):
+        nav.run(_tiny_bench_args("--algos", algo, "--out", str(base / algo)))
+    return {algo: base / algo for algo in ("reil", "hg-dagger")}
+
+
+def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_without_acting_again(
+        one_process_benches, tmp_path):
+    import shutil
+
     from reil.bench import nav
     from reil.cli.main import UserError
 
     args = _tiny_bench_args
-    online = tmp_path / "online"
-    nav.run(args("--out", str(online)))
+    online, other = tmp_path / "online", tmp_path / "other"
+    shutil.copytree(one_process_benches["reil"], online)
+    shutil.copytree(one_process_benches["hg-dagger"], other)
     first = json.loads((online / nav.RESULTS_FILE).read_text())
     kept = online / nav.RUNS_DIR / "reil-s0"
     assert len((kept / "metrics.jsonl").read_text().splitlines()) == 2 and (kept / "checkpoint.msgpack").exists()
@@ -284,8 +301,6 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
     assert len((kept / "metrics.jsonl").read_text().splitlines()) == 2
 
     # offline on all online data: ReIL trained on its own run and HG-DAgger's, made in another process
-    other = tmp_path / "other"
-    nav.run(args("--algos", "hg-dagger", "--out", str(other)))
     offline = tmp_path / "offline"
     nav.run(args("--mode", "offline", "--pool-algos", "reil,hg-dagger", "--offline-epochs", "1",
                  "--eval-episodes", "1", "--out", str(offline), "--online-from", str(online), str(other)))
@@ -310,7 +325,7 @@ def test_bench_nav_keeps_each_online_run_resumes_it_and_trains_offline_on_it_wit
         nav.run(args("--out", str(online), "--resume"))
 
 
-def test_bench_nav_jobs_runs_side_by_side_with_the_rows_of_one_process(tmp_path):
+def test_bench_nav_jobs_runs_side_by_side_with_the_rows_of_one_process(one_process_benches, tmp_path):
     from reil.bench import nav
     from reil.cli.main import UserError
 
@@ -320,9 +335,10 @@ def test_bench_nav_jobs_runs_side_by_side_with_the_rows_of_one_process(tmp_path)
     def untimed(res):  # the rows without their wall-clock fields
         return [(r["algo"], r["seed"], r["complete"], [{k: v for k, v in e.items() if not k.endswith("wall_s")}
                                                        for e in r["episodes"]]) for r in res["runs"]]
-    nav.run(args("--out", str(tmp_path / "one")))
     nav.run(args("--out", str(tmp_path / "two"), "--jobs", "2"))
-    one, two = (json.loads((tmp_path / d / nav.RESULTS_FILE).read_text()) for d in ("one", "two"))
+    two = json.loads((tmp_path / "two" / nav.RESULTS_FILE).read_text())
+    one = {"runs": [r for a in ("reil", "hg-dagger")
+                    for r in json.loads((one_process_benches[a] / nav.RESULTS_FILE).read_text())["runs"]]}
     assert [r[:2] for r in untimed(two)] == [("reil", 0), ("hg-dagger", 0)]
     assert untimed(two) == untimed(one) and two["meta"]["complete"] is True
     for name in ("reil-s0", "hg-dagger-s0"):  # each run kept in its directory, as in one process

@@ -66,22 +66,12 @@ _runs = table_runs
 
 
 @pytest.mark.slow
-def test_a_ray_table_is_the_table_of_one_process(local_ray, one_process, tmp_path):
-    out = tmp_path / "ray"
-    bench.run(_args(out, "--jobs", "2"))
-    assert _runs(out) == one_process
+def test_a_ray_table_interrupted_and_resumed_is_the_table_of_one_process(local_ray, one_process, tmp_path, monkeypatch,
+                                                                         capsys):
+    # one Ray table, not two (an uninterrupted one as well): each costs a minute of the suite,
+    # and the resumed table is compared with the one-process table run for run all the same
     assert [r["algo"] for r in one_process] == ["reil"] * 2 + ["hg-dagger"] * 2  # --algos order, not finish order
     assert any(r["supervised_steps"] for r in one_process) and any(r["success"] for r in one_process), "setup changed"
-    meta = json.loads((out / report.RESULTS_FILE).read_text())["meta"]
-    assert (meta["jobs"], meta["seeds_per_task"], meta["complete"]) == (2, 1, True)
-    assert [meta["per_algo"][a]["tasks"] for a in ("reil", "hg-dagger")] == [2, 2]  # one seed per task
-    assert meta["core_time_s"] == pytest.approx(sum(v["wall_s"] for v in meta["per_algo"].values()))
-    assert not (out / bench.CHECKPOINT_DIR).exists()
-
-
-@pytest.mark.slow
-def test_an_interrupted_ray_table_resumes_to_the_runs_of_one_process(local_ray, one_process, tmp_path, monkeypatch,
-                                                                      capsys):
     out = tmp_path / "ray"
     real = bench._Checkpoints.sink
 
@@ -106,6 +96,10 @@ def test_an_interrupted_ray_table_resumes_to_the_runs_of_one_process(local_ray, 
     assert "--resume continues" in err or "--resume keeps the finished task" in err
     assert _runs(out) == one_process
     assert not (out / bench.CHECKPOINT_DIR).exists()
+    meta = json.loads((out / report.RESULTS_FILE).read_text())["meta"]
+    assert (meta["jobs"], meta["seeds_per_task"], meta["complete"]) == (2, 1, True)
+    assert [meta["per_algo"][a]["tasks"] for a in ("reil", "hg-dagger")] == [2, 2]  # one seed per task
+    assert meta["core_time_s"] == pytest.approx(sum(v["wall_s"] for v in meta["per_algo"].values()))
 
 
 def _task(item, report):
