@@ -141,7 +141,7 @@ def test_bench_writes_results_table_and_figure(tmp_path):
     json.dumps(summary)  # the CLI prints it
     assert set(summary["algos"]) == {"reil", "hg-dagger"}
     res = json.loads((out / report.RESULTS_FILE).read_text())
-    assert {"command", "machine", "wall_time_s"} <= set(res["meta"])
+    assert {"command", "machine", "wall_time_s"} <= set(res["meta"]) and res["meta"]["machine"]["cpu"].strip()
     assert res["meta"]["supervisor"] == {"d_good": "spec", "handback": 1.0}  # SPEC 3's rule by default
     assert "Not the SPEC 3 protocol" not in (out / report.TABLE_FILE).read_text()
     assert res["meta"]["expert"] == expert_record()  # the shipped expert, by path and hash

@@ -115,6 +115,7 @@ def test_bench_throughput_prints_the_documented_figures():
     for k in ("learner_updates_per_s", "loop_env_steps_per_s", "learner_us_per_update"):
         assert out[k] > 0
     assert len(out["repeats"]) == 2 and out["reference"] == "skipped"
+    assert out["machine"]["cpu"].strip() and out["machine"]["load_average_1min"] >= 0  # what the figures came from
     best = max(max(rep["unpinned"]["learner_updates_per_s"], rep["pinned_one_core"]["learner_updates_per_s"])
                for rep in out["repeats"])
     assert out["learner_updates_per_s"] == best

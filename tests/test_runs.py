@@ -143,6 +143,9 @@ def test_a_run_keeps_the_supervisor_it_was_started_with(tmp_path):
 
     rd = new_run("cartpole", "reil", 0, tmp_path / "shipped", FAST, budget=100)
     assert rd.run["supervisor"] == {"d_good": "spec", "handback": 1.0, "expert": expert_record()}
+    # and the machine it was started on: a seed's run is the same on one machine only
+    m = rd.run["machine"]
+    assert m["cpu"].strip() and m["cpus"] >= 1 and m["jax"] == jax.__version__ and m["backend"] == "cpu"
     other = tmp_path / "experts" / "first.msgpack"
     other.parent.mkdir()
     first = Path(__file__).parents[1] / "tests/fixtures/first-expert.msgpack"

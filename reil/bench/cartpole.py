@@ -19,7 +19,6 @@ compact summary.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import sys
 import time
@@ -28,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from reil.data import machine
 from reil.supervisors.cartpole import SPEC_RULE
 from reil.tasks import get_task
 
@@ -345,14 +345,6 @@ def unpack_state(leaves: dict, template):
     return jax.tree.unflatten(tree, out)
 
 
-def _machine() -> dict:
-    import jax
-
-    return {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.processor(),
-            "cpu_count": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(),
-            "devices": [str(d) for d in jax.devices()]}
-
-
 def run(args) -> dict:
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     if not algos:
@@ -661,7 +653,7 @@ def _write(out: Path, args, overrides: dict, results: list[dict], kept: list[dic
     # the time the whole table took: this invocation plus what it reused or kept
     earlier_s = (sum(r["wall_s"] for r in results if r.get("reused"))
                  + sum(per_algo[a].get("wall_s", _wall(per_algo[a])) for a in kept_algos if a in per_algo))
-    meta = {"command": command, "argv": sys.argv, "machine": _machine(),
+    meta = {"command": command, "argv": sys.argv, "machine": machine.describe(),
             "wall_time_s": round(wall + earlier_s, 3),
             "this_invocation_wall_time_s": round(wall, 3), "complete": complete, "budget": args.budget,
             "seeds": results[0]["seeds"] if results else args.seeds, "algos": [r["algo"] for r in results],

@@ -40,7 +40,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
@@ -48,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from reil.bench.report import NAV_FIGURE_FILE, PAPER_COLOUR, _colours, _pyplot, _save
+from reil.data import machine
 from reil.data.atomic import atomic_write
 
 DEFAULT_ALGOS = ("reil", "reil-only-bc", "hg-dagger")
@@ -183,7 +183,7 @@ def run(args) -> dict:
         "configs": {a: make_learner(a, settings).config.to_dict() for a in algos},
         "paper_protocol": _is_paper_protocol(args, settings),
         "moving_average": MOVING_AVERAGE, "wall_s": 0.0, "complete": False,
-        "platform": {"python": platform.python_version(), "machine": platform.machine()},
+        "machine": machine.describe(),
     }
     # a resumed table's time includes the earlier processes' (the runs themselves count theirs)
     earlier_s = _earlier_wall_s(out) if args.resume else 0.0

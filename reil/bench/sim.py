@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import time
 
+from reil.data import machine
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--task", choices=("oa", "th", "both"), default="both")
@@ -78,7 +80,7 @@ def run(args) -> dict:
     n = args.steps * len(per_task)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {
-        "bench": "sim",
+        "bench": "sim", "machine": machine.describe(),
         "agent_steps_per_s": round(n / sum(r["wall_s"] for r in per_task.values()), 1),
         # CPU time of this process (llvmpipe's render threads included): what the simulator costs
         # when other jobs share the cores and wall-clock throughput says more about them

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reil.data import machine
 from reil.errors import UserError
 
 
@@ -162,14 +162,10 @@ def bench_pinned(updates: int, loop_steps: int, core: int) -> dict:
 
 
 def run(args) -> dict:
-    import jax
-
     if args.updates < 1 or args.loop_steps < 1 or args.repeats < 1:
         raise UserError("--updates, --loop-steps and --repeats must be >= 1")
-    out = {"bench": "throughput", "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                              "jax": jax.__version__, "device": str(jax.devices()[0]),
-                                              # other work on the machine slows both sides alike
-                                              "load_average_1min": round(os.getloadavg()[0], 2)}}
+    # other work on the machine slows both sides alike: its load is part of the record
+    out = {"bench": "throughput", "machine": {**machine.describe(), "load_average_1min": round(os.getloadavg()[0], 2)}}
     core = one_core()
     ref = None if args.no_reference else find_reference(args.reference)
     # Both sides are measured `repeats` times, interleaved, and each counts its best: a burst of

@@ -1,7 +1,8 @@
 """A run directory: everything needed to inspect a run and to continue it exactly.
 
     RUN_DIR/
-      run.json          the resolved learner config and the run settings (task, seed, budget)
+      run.json          the resolved learner config and the run settings (task, seed, budget), and
+                        the machine it was started on (`reil.data.machine`)
       metrics.jsonl     one JSON object per finished episode
       tb/               TensorBoard scalars (charts/*, losses/*, values/*), `reil.data.events`
       checkpoint.msgpack   learner state, optimiser states, replay memory, counters
@@ -27,6 +28,7 @@ import flax.serialization
 import jax
 import numpy as np
 
+from reil.data import machine
 from reil.data.atomic import TMP_SUFFIX, append_line, atomic_write, make_dir
 
 RUN_FILE = "run.json"
@@ -58,6 +60,8 @@ class RunDir:
         rd = cls(path)
         rd.created = created
         rd._made = made
+        # a seed's run is the same on one machine, not across machines: the record tells which
+        run = {"machine": machine.describe(), **run}
         atomic_write(path / RUN_FILE, json.dumps(run, indent=2, sort_keys=True).encode())
         return rd
 
