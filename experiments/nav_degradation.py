@@ -92,6 +92,9 @@ def run_variant(args, variant: str) -> None:
     from reil.protocols.nav import run_online
 
     out = Path(args.out) / variant
+    if (out / "summary.json").exists():  # finished: its checkpoint may be left out of a resume archive
+        print(f"[{variant}] finished, skipped", flush=True)
+        return
     t0 = time.perf_counter()
 
     def progress(run):

@@ -345,7 +345,9 @@ def test_teleop_command_records_a_video_of_the_session_with_every_frame(tmp_path
     reader = imageio.get_reader(video)
     got = [f for f in reader]
     reader.close()
-    assert frames >= 10 and len(got) == frames
+    # how many frames the window draws depends on the machine's load (it drew 8 at 30 fps on a
+    # loaded 2-core machine, usually more): the claim is that every drawn frame is in the file
+    assert frames >= 2 and len(got) == frames
     assert got[0].shape == (300, 640, 3)
 
 
