@@ -362,9 +362,11 @@ def test_authors_visit_is_a_critic_update_then_an_actor_update_that_moves_every_
     assert not use_q  # the epoch's first visit: BC and f_tf only
     got, _ = lrn.train_epochs(st, mem, key, 1)
     batch = jax.tree.map(lambda a: a[jnp.asarray(idx)], mem.data)
-    want, _ = lrn.update_actor(lrn.update_critic(st, batch, kn)[0], batch, False)
-    # compiled against eager: Adam's first step divides rounding in tiny gradients by their own
-    # size, so the tolerance sits below one step (lr 2e-4, 5e-4) rather than at float32 rounding
+    # the same visit written out, compiled apart from the epoch loop (eager dispatch of this model
+    # took 20 s of the suite): the two are fused differently, and Adam's first step divides
+    # rounding in tiny gradients by their own size, so the tolerance sits below one step
+    # (lr 2e-4, 5e-4) rather than at float32 rounding
+    want, _ = jax.jit(lambda s, b, k: lrn.update_actor(lrn.update_critic(s, b, k)[0], b, False))(st, batch, kn)
     assert_leaves_close(got, want, rtol=1e-5, atol=5e-5)
     assert int(got.step) == 1
     for moved, before in ((got.critic_target, st.critic_target), (got.actor_target, st.actor_target)):
